@@ -18,7 +18,9 @@ Outputs: rows ``(dx, dy, dz, da, db, dg)`` of o' in world axes (mm, rad), column
 
 from __future__ import annotations
 
+import os
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -145,16 +147,54 @@ class ErrorModel:
         ``condition`` is the Frobenius-norm condition number ``|J|_F |J^+|_F`` of the weighted J
         (an upper bound of the 2-norm one, within a factor 6).
         """
-        jac = self.jacobian(kin)
         shape = kin.shape
+        E_t = np.empty(shape + (self.n_errors, 6))
+        Eq = np.empty(shape + (6, self.mech.n_limbs))
+        condition = np.empty(shape)
+        valid = np.empty(shape, dtype=bool)
+        self._evaluate_into(kin, E_t, Eq, condition, valid)
+        return _finish(E_t, Eq, condition, valid)
+
+    def evaluate_poses(self, z, psi, theta, chunk: int = 4096, workers: int | None = None) -> ModelCoefficients:
+        """Like :meth:`evaluate` from poses, in chunks of ``chunk`` poses on ``workers`` threads.
+
+        Chunks keep the working set in cache and numpy releases the GIL, so threads use both
+        cores; the numbers do not depend on ``chunk`` or ``workers``.
+        """
+        z, psi, theta = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (z, psi, theta)))
+        shape = z.shape
+        flat = [v.reshape(-1) for v in (z, psi, theta)]
+        n = flat[0].size
+        E_t = np.empty((n, self.n_errors, 6))
+        Eq = np.empty((n, 6, self.mech.n_limbs))
+        condition = np.empty(n)
+        valid = np.empty(n, dtype=bool)
+
+        def work(start):
+            sl = slice(start, min(start + chunk, n))
+            kin = inverse_kinematics(self.mech, flat[0][sl], flat[1][sl], flat[2][sl])
+            self._evaluate_into(kin, E_t[sl], Eq[sl], condition[sl], valid[sl])
+
+        starts = range(0, n, chunk)
+        workers = workers or min(os.cpu_count() or 1, 4)
+        if workers > 1 and n > chunk:
+            with ThreadPoolExecutor(workers) as pool:
+                list(pool.map(work, starts))
+        else:
+            for start in starts:
+                work(start)
+        return _finish(E_t.reshape(shape + (self.n_errors, 6)), Eq.reshape(shape + (6, self.mech.n_limbs)),
+                       condition.reshape(shape), valid.reshape(shape))
+
+    def _evaluate_into(self, kin: Kinematics, E_t, Eq, condition, valid):
+        jac = self.jacobian(kin)
         reachable = (kin.status & NO_SOLUTION) == 0
         pseudo, singular = _generalized_inverse(jac)
-        condition = np.linalg.norm(jac, axis=(-2, -1)) * np.linalg.norm(pseudo, axis=(-2, -1))
-        condition = np.where(singular, np.inf, condition)
-        valid = reachable & (condition < self.singular_condition)
+        condition[...] = np.where(singular, np.inf,
+                                  np.linalg.norm(jac, axis=(-2, -1)) * np.linalg.norm(pseudo, axis=(-2, -1)))
+        valid[...] = reachable & (condition < self.singular_condition)
         pseudo = pseudo[..., OUTPUT_ORDER, :]   # output rows dx..dg
-        # Built column-major, (S, n, 6), so each slot writes contiguous rows; returned as a (S, 6, n) view.
-        E_t = np.empty(shape + (self.n_errors, 6))
+        # E is built column-major, (S, n, 6), so each slot writes contiguous rows.
         for k, rows in enumerate(self._limb_rows):
             # J^+ restricted to limb k's rows, times those rows: maps a limb twist (omega; v_o') to the platform.
             limb_map = pseudo[..., :, rows] @ jac[..., rows, :]
@@ -171,16 +211,8 @@ class ErrorModel:
                 if not np.all(translation):
                     block = (map_omega + np.cross(map_v, offset[..., None, :])) @ R
                     E_t[..., cols[~translation], :] = np.swapaxes(block[..., :, comps[~translation]], -1, -2)
-        E = np.swapaxes(E_t, -1, -2)
         lengths = np.einsum("...kj,kj->...k", kin.link, np.stack([lb.rail for lb in self.mech.limbs]))
-        Eq = pseudo[..., :, : self.mech.n_limbs] * lengths[..., None, :]
-        if not np.all(valid):
-            E = np.where(valid[..., None, None], E, np.nan)
-            Eq = np.where(valid[..., None, None], Eq, np.nan)
-        return ModelCoefficients(E, Eq, condition, valid)
-
-    def _kin(self, z, psi, theta):
-        return inverse_kinematics(self.mech, z, psi, theta)
+        Eq[...] = pseudo[..., :, : self.mech.n_limbs] * lengths[..., None, :]
 
     def _checked(self, coeffs):
         if not np.all(coeffs.valid):
@@ -200,11 +232,11 @@ class ErrorModel:
         ndarray (S..., 6, n)
             Rows dx dy dz (mm per unit) and da db dg (rad per unit); columns in label order.
         """
-        return self._checked(self.evaluate(self._kin(z, psi, theta))).E
+        return self._checked(self.evaluate_poses(z, psi, theta)).E
 
     def offset_coefficients(self, z, psi, theta) -> np.ndarray:
         """Offset coefficient matrix E_q (S..., 6, 3): platform twist per mm of actuator zero offset."""
-        return self._checked(self.evaluate(self._kin(z, psi, theta))).Eq
+        return self._checked(self.evaluate_poses(z, psi, theta)).Eq
 
     def platform_error(self, z, psi, theta, errors: dict) -> np.ndarray:
         """First-order platform error twist (S..., 6), dx..dg of o', from a dict label -> value.
@@ -212,7 +244,7 @@ class ErrorModel:
         Labels of the error set and ``dq_1..dq_3``; missing labels are zero.
         """
         eps, dq = self.error_vectors(errors)
-        c = self._checked(self.evaluate(self._kin(z, psi, theta)))
+        c = self._checked(self.evaluate_poses(z, psi, theta))
         return c.E @ eps + c.Eq @ dq
 
     def error_vectors(self, errors: dict):
@@ -226,10 +258,13 @@ class ErrorModel:
         return eps, dq
 
 
-def _regular(m):
-    eye = np.zeros((m, 6))
-    eye[:6, :6] = np.eye(6)
-    return eye
+def _finish(E_t, Eq, condition, valid) -> ModelCoefficients:
+    E = np.swapaxes(E_t, -1, -2)
+    if not np.all(valid):
+        # Unreachable or singular poses are flagged in `valid`; NaN only there, never elsewhere.
+        E = np.where(valid[..., None, None], E, np.nan)
+        Eq = np.where(valid[..., None, None], Eq, np.nan)
+    return ModelCoefficients(E, Eq, condition, valid)
 
 
 def _generalized_inverse(jac):
