@@ -20,7 +20,7 @@ from typing import Mapping
 
 import numpy as np
 
-from .errors_base import PresetError
+from .errors_base import InputError, PresetError
 from .tolerances import ANGLE_UNITS, Tolerances, parse_tolerances
 
 __all__ = ["Limb", "Mechanism", "load_mechanism", "presets", "LIMB_TYPES"]
@@ -28,6 +28,7 @@ __all__ = ["Limb", "Mechanism", "load_mechanism", "presets", "LIMB_TYPES"]
 #: limb types the engine knows: a prismatic actuator on the base, a revolute joint whose axis is
 #: normal to the limb plane, and a distal universal (2 revolutes) or spherical (3 revolutes) joint.
 LIMB_TYPES = ("PRU", "PRS")
+_LARGEST = 1e6  # mm or the file's angle unit: anything larger is a typo, and would overflow downstream
 ORIENTATIONS = {"yx": ("psi", "theta"), "zyx": ("phi", "psi", "theta")}
 
 
@@ -162,7 +163,10 @@ def _read_preset(name_or_path) -> tuple[dict, str]:
             raise PresetError(f"mechanism: no such preset or file {str(name_or_path)!r} (built-in: {', '.join(presets())})")
         if path.suffix != ".toml":
             raise PresetError(f"mechanism: {path} is not a .toml file (presets are TOML only)")
-        text = path.read_text()
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            raise PresetError(f"mechanism: {path} is not UTF-8 text") from None
         where = str(path)
     else:
         raise PresetError(f"mechanism: unknown preset {str(name_or_path)!r} (built-in: {', '.join(presets())}, or a .toml path)")
@@ -185,6 +189,8 @@ def _number(table, key, where, *, positive=False, nonnegative=False):
         raise PresetError(f"{where}.{key}: must be > 0, got {v!r}")
     if nonnegative and v < 0:
         raise PresetError(f"{where}.{key}: must be >= 0, got {v!r}")
+    if abs(v) > _LARGEST:
+        raise PresetError(f"{where}.{key}: must be at most {_LARGEST:g} in magnitude, got {v!r}")
     return v
 
 
@@ -197,6 +203,9 @@ def _vector(table, key, where):
     arr = np.array(v, dtype=float)
     if not np.all(np.isfinite(arr)):
         raise PresetError(f"{where}.{key}: must be finite, got {v!r}")
+    scale = np.max(np.abs(arr))
+    if scale > 0:
+        arr = arr / scale
     norm = np.linalg.norm(arr)
     if norm < 1e-12:
         raise PresetError(f"{where}.{key}: must be a non-zero direction, got {v!r}")
@@ -262,11 +271,11 @@ def _build(data: dict, where: str) -> Mechanism:
     if units.get("length") != "mm":
         raise PresetError(f"units.length: must be \"mm\", got {units.get('length')!r}")
     angle_unit = units.get("angle")
-    if angle_unit not in ("deg", "rad"):
+    if not isinstance(angle_unit, str) or angle_unit not in ("deg", "rad"):
         raise PresetError(f"units.angle: must be \"deg\" or \"rad\", got {angle_unit!r}")
     to_rad = ANGLE_UNITS[angle_unit]
     tol_angle = units.get("tolerance_angle", "arcsec")
-    if tol_angle not in ANGLE_UNITS:
+    if not isinstance(tol_angle, str) or tol_angle not in ANGLE_UNITS:
         raise PresetError(f"units.tolerance_angle: must be one of {sorted(ANGLE_UNITS)}, got {tol_angle!r}")
 
     geometry = data["geometry"]
@@ -276,12 +285,13 @@ def _build(data: dict, where: str) -> Mechanism:
     a = _number(geometry, "a", "geometry", positive=True)
     stroke = geometry.get("stroke")
     if (not isinstance(stroke, list) or len(stroke) != 2
-            or any(isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) for x in stroke)):
+            or any(isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or abs(x) > _LARGEST
+                   for x in stroke)):
         raise PresetError(f"geometry.stroke: must be [min, max] in mm, got {stroke!r}")
     if not stroke[1] > stroke[0]:
         raise PresetError(f"geometry.stroke: max must exceed min, got {stroke!r}")
     orientation = geometry.get("orientation", "yx")
-    if orientation not in ORIENTATIONS:
+    if not isinstance(orientation, str) or orientation not in ORIENTATIONS:
         raise PresetError(f"geometry.orientation: must be one of {', '.join(ORIENTATIONS)}, got {orientation!r}")
 
     limits = data["limits"]
@@ -301,7 +311,7 @@ def _build(data: dict, where: str) -> Mechanism:
         w = f"limbs[{i}]"
         _check_keys(limb, {"joints", "base_angle", "rail_tilt", "revolute_axis", "platform_angle", "platform_axis"}, w)
         joints = limb.get("joints")
-        if joints not in LIMB_TYPES:
+        if not isinstance(joints, str) or joints not in LIMB_TYPES:
             raise PresetError(f"{w}.joints: unknown joint type {joints!r} (allowed: {', '.join(LIMB_TYPES)})")
         g = _number(limb, "base_angle", w) * to_rad
         tilt = _number(limb, "rail_tilt", w) * to_rad
@@ -337,13 +347,13 @@ def _build(data: dict, where: str) -> Mechanism:
             continue
         if not key.isdigit():
             raise PresetError(f"models.{key}: model names must be integers")
-        if not isinstance(value, list) or not value or any(v not in wrench_labels for v in value):
+        if not isinstance(value, list) or not value or any(not isinstance(v, str) or v not in wrench_labels for v in value):
             raise PresetError(f"models.{key}: must list constraint wrenches among {', '.join(sorted(wrench_labels))}, got {value!r}")
         models[int(key)] = tuple(value)
     if not models:
         raise PresetError("models: at least one model is required")
     default_model = models_table.get("default", max(models))
-    if default_model not in models:
+    if isinstance(default_model, bool) or not isinstance(default_model, int) or default_model not in models:
         raise PresetError(f"models.default: must be one of {sorted(models)}, got {default_model!r}")
 
     tolerances = parse_tolerances(data["tolerances"], tol_angle)
@@ -366,8 +376,17 @@ def _build(data: dict, where: str) -> Mechanism:
 
     z_home = home_height(mech)
     object.__setattr__(mech, "z_home", z_home)
-    # Validate per-error tolerance overrides against the labels of both error sets.
-    labels = set(source_errors(mech, "paper68")) | {f"dq_{i}" for i in range(1, 4)}
+    from .kinematics import inverse_kinematics
+
+    home = inverse_kinematics(mech, z_home, 0.0, 0.0)
+    if not home.feasible:
+        raise PresetError(f"geometry: the home pose (z = {z_home:.3f} mm, psi = theta = 0) is not feasible "
+                          f"({home.reason}); check ra, rb, a, stroke, limits and the limbs' axes")
+    try:
+        labels = set(source_errors(mech, "paper68")) | {f"dq_{i}" for i in range(1, 4)}
+    except InputError as exc:
+        raise PresetError(f"limbs: {exc}") from None
+    # Validate per-error tolerance overrides against the labels of the error set.
     for label in tolerances.overrides:
         if label not in labels:
             raise PresetError(f"tolerances.errors.{label}: unknown source error label (see `pkmerror errors`)")

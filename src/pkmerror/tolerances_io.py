@@ -31,7 +31,7 @@ def tolerances_from_dict(data: dict, head, where: str = "tolerances") -> Toleran
     if not isinstance(units, dict) or set(units) - {"tolerance_angle"}:
         raise PresetError("units: a tolerance file may only set units.tolerance_angle")
     angle = units.get("tolerance_angle", "arcsec")
-    if angle not in ANGLE_UNITS:
+    if not isinstance(angle, str) or angle not in ANGLE_UNITS:
         raise PresetError(f"units.tolerance_angle: must be one of {sorted(ANGLE_UNITS)}, got {angle!r}")
     base = head.tolerances
     factor = ANGLE_UNITS[angle]
