@@ -142,6 +142,8 @@ def _parasitic(mech, z, psi, theta, iterations=30, tol=1e-12):
     b = np.stack([limb.platform_point for limb in mech.limbs])
     with_phi = mech.orientation == "zyx"
     unknowns = np.zeros(shape + (3 if with_phi else 2,))
+    if not with_phi:
+        iterations = 1   # linear in (x, y) for a fixed orientation: one Gauss-Newton step is exact
     for _ in range(iterations):
         phi = unknowns[..., 2] if with_phi else 0.0
         R = platform_rotation(mech.orientation, psi, theta, phi)
@@ -311,9 +313,50 @@ class ForwardKinematics:
     reason: np.ndarray
 
 
+def _pose_twists(mech, g):
+    """Twists (omega; v_o') of the six pose coordinates (x, y, z, phi, psi, theta), (S..., 6, 6) columns."""
+    shape = g["z"].shape
+    ez, ey, ex = np.eye(3)[2], np.eye(3)[1], np.eye(3)[0]
+    rz = rot_z(g["phi"])
+    omega_psi = rz @ ey
+    omega_theta = rz @ rot_y(g["psi"]) @ ex
+    cols = np.zeros(shape + (6, 6))
+    cols[..., 3:, 0] = ex
+    cols[..., 3:, 1] = ey
+    cols[..., 3:, 2] = ez
+    cols[..., :3, 3] = ez
+    cols[..., :3, 4] = omega_psi
+    cols[..., :3, 5] = omega_theta
+    return cols
+
+
+def actuator_jacobian(mech, g):
+    """dq / d(z, psi, theta), (S..., 3, 3): mm/mm and mm/rad, parasitic motion included.
+
+    The constraint force rows F_i (force along n_i through B_i) are the derivatives of the limb-plane
+    conditions, so the parasitic rates follow from F T_par d_par = -F T_free d_free; the actuation
+    rows then give dq_i = A_i . t / (l_i . s_i) (model.md §6 with zero errors).
+    """
+    p, B, link = g["position"], g["B"], g["link"]
+    n = np.stack([limb.revolute_axis for limb in mech.limbs])
+    s = np.stack([limb.rail for limb in mech.limbs])
+    arm = B - p[..., None, :]
+    force_rows = np.concatenate([np.cross(arm, np.broadcast_to(n, arm.shape)), np.broadcast_to(n, arm.shape)], -1)
+    actuation_rows = np.concatenate([np.cross(arm, link), link], -1)
+    twists = _pose_twists(mech, g)
+    par = [0, 1, 3] if mech.orientation == "zyx" else [0, 1]
+    free = [2, 4, 5]
+    fp = force_rows @ twists[..., par]
+    ff = force_rows @ twists[..., free]
+    fpt = np.swapaxes(fp, -1, -2)
+    rates = -np.linalg.solve(fpt @ fp, fpt @ ff)
+    t_free = twists[..., free] + twists[..., par] @ rates
+    return (actuation_rows @ t_free) / np.einsum("...kj,kj->...k", link, s)[..., None]
+
+
 def _actuators(mech, pose):
     g = _geometry(mech, pose[..., 0], pose[..., 1], pose[..., 2])
-    return g["q"], g["discriminant"]
+    return g["q"], g["discriminant"], g
 
 
 def forward_kinematics(mech, q, *, initial=None, tol=1e-11, max_iterations=50) -> ForwardKinematics:
@@ -341,23 +384,17 @@ def forward_kinematics(mech, q, *, initial=None, tol=1e-11, max_iterations=50) -
         pose[..., 0] = mech.z_home + q.mean(axis=-1) - mech.stroke_mid
     else:
         pose = np.array(np.broadcast_to(initial, q.shape), dtype=float)
-    h = 1e-6
     active = np.ones(q.shape[:-1], dtype=bool)
     singular = np.zeros(q.shape[:-1], dtype=bool)
     iterations = 0
     for iterations in range(1, max_iterations + 1):
-        f0, disc = _actuators(mech, pose)
+        f0, disc, g = _actuators(mech, pose)
         residual = f0 - q
         done = np.max(np.abs(residual), axis=-1) < tol
         active = ~done & ~singular
         if not np.any(active):
             break
-        # Central differences of the closed-form IK: three extra batched IK calls per side.
-        jac = np.empty(q.shape + (3,))
-        for c in range(3):
-            dp = np.zeros(3)
-            dp[c] = h
-            jac[..., c] = (_actuators(mech, pose + dp)[0] - _actuators(mech, pose - dp)[0]) / (2 * h)
+        jac = actuator_jacobian(mech, g)
         det = np.linalg.det(jac)
         bad = np.abs(det) < 1e-12
         singular |= bad & active
@@ -368,13 +405,10 @@ def forward_kinematics(mech, q, *, initial=None, tol=1e-11, max_iterations=50) -
         norm = np.abs(step[..., 1:]).max(axis=-1, keepdims=True)
         step = np.where(norm > 0.2, step * 0.2 / np.maximum(norm, 1e-300), step)
         pose = pose - step
-    f0, disc = _actuators(mech, pose)
+    f0, disc, g = _actuators(mech, pose)
     res = np.max(np.abs(f0 - q), axis=-1)
     converged = (res < max(tol * 10, 1e-9)) & np.all(disc > 0, axis=-1)
     reason = np.where(converged, "", np.where(singular, "singular Jacobian", np.where(
         np.any(disc <= 0, axis=-1), "no real assembly", "not converged")))
-    R = platform_rotation(mech.orientation, pose[..., 1], pose[..., 2],
-                          _parasitic(mech, pose[..., 0], pose[..., 1], pose[..., 2])[3])
-    position = _parasitic(mech, pose[..., 0], pose[..., 1], pose[..., 2])[5]
-    return ForwardKinematics(pose[..., 0], pose[..., 1], pose[..., 2], position, R, converged, res,
+    return ForwardKinematics(pose[..., 0], pose[..., 1], pose[..., 2], g["position"], g["rotation"], converged, res,
                              iterations, reason.astype(str))
