@@ -78,3 +78,27 @@ def test_slot_error_map_is_the_derivative_of_the_perturbed_chain(request, rng, w
                 err[slot, comp] = h
                 diff = pose_difference(chain_transform(chain, values, err), chain_transform(chain, values, -err)) / (2 * h)
                 np.testing.assert_allclose(diff, G[:, slot, :, comp], atol=2e-6)
+
+
+def test_limb_error_twists_match_the_perturbed_open_chain(head, rng):
+    # Eq. 6 against the exact open chain: small slot errors, offsets and passive-joint errors.
+    from pkmerror.errors import error_columns
+    from pkmerror.model import ErrorModel
+
+    em = ErrorModel(head, 4)
+    k = head.inverse_kinematics(*_poses(rng, 3))
+    s = 1e-7
+    eps = rng.normal(size=em.n_errors) * s
+    dq = rng.normal(size=3) * s
+    passive = [rng.normal(size=c.n_joints - 1) * s for c in limb_chains(head)]
+    linear = em.limb_error_twists(k, eps, dq, passive)
+    limb_of, slot_of, comp_of = error_columns(head)
+    order = [3, 4, 5, 0, 1, 2]
+    for i, (chain, frames) in enumerate(zip(limb_chains(head), k.frames)):
+        values = joint_values(chain, frames)
+        slot_errors = np.zeros((chain.n_slots, 6))
+        mine = limb_of == i
+        slot_errors[slot_of[mine], comp_of[mine]] = eps[mine]
+        moved = values + np.concatenate([[dq[i]], passive[i]])
+        exact = pose_difference(chain_transform(chain, moved, slot_errors), chain_transform(chain, values))
+        np.testing.assert_allclose(exact[:, order], linear[:, i], atol=1e-12, rtol=1e-5)

@@ -141,6 +141,32 @@ class ErrorModel:
         v = np.where(rotational, np.cross(offset, axes), axes)
         return np.swapaxes(np.concatenate([omega, v], axis=-1), -1, -2), cols
 
+    def limb_error_twists(self, kin: Kinematics, eps, dq=None, passive=None):
+        """Open-chain error twist of every limb at o' (Eq. 6), before any closure.
+
+        Parameters
+        ----------
+        kin : Kinematics (S...)
+        eps : (..., n)  source errors in label order (mm, rad)
+        dq : (..., n_limbs), optional   actuator zero offsets, mm
+        passive : sequence of (..., n_passive_i), optional   passive joint-motion errors per limb, rad
+
+        Returns
+        -------
+        ndarray (S..., n_limbs, 6)  rows dx dy dz da db dg of o' (world axes, mm and rad)
+        """
+        eps = np.asarray(eps, dtype=float)
+        out = []
+        for k in range(self.mech.n_limbs):
+            G, cols = self.limb_error_map(kin, k)
+            twist = np.einsum("...ij,...j->...i", G, eps[..., cols])
+            if dq is not None:
+                twist = twist + kin.twists[k][..., 0, :] * np.asarray(dq, dtype=float)[..., k, None]
+            if passive is not None:
+                twist = twist + np.einsum("...ji,...j->...i", kin.twists[k][..., 1:, :], np.asarray(passive[k], float))
+            out.append(twist[..., OUTPUT_ORDER])
+        return np.stack(out, axis=-2)
+
     def evaluate(self, kin: Kinematics) -> ModelCoefficients:
         """E, E_q, condition numbers and validity at the poses of ``kin`` (Eqs. 12-14).
 
