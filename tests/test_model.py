@@ -156,3 +156,11 @@ def test_bad_model_arguments(head):
         ErrorModel(head, 4, couple_scale=-1.0)
     with pytest.raises(pe.InputError, match="error_set"):
         ErrorModel(head, 4, error_set="paper99")
+
+
+def test_numerically_singular_pose_is_flagged(head):
+    # A pose where J of models 3 and 4 loses rank (found by the tool-path tests): inv() does not raise.
+    k = head.inverse_kinematics(600.0, np.radians(51.0), np.radians(-54.99533899699888))
+    for model in (3, 4):
+        c = ErrorModel(head, model).evaluate(k)
+        assert not c.valid and np.all(np.isnan(c.E))

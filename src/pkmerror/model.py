@@ -304,5 +304,9 @@ def _generalized_inverse(jac):
         # Only then pay for per-pose ranks: one exactly singular pose must not fail the batch.
         singular = np.linalg.matrix_rank(normal) < 6
         inverse = np.linalg.inv(np.where(singular[..., None, None], np.eye(6), normal))
+    # inv() does not raise on a numerically singular matrix; its product with the matrix then
+    # drifts far from I, which is a cheap and reliable flag (cond >~ 1e10 for J^T J).
+    residual = np.abs(normal @ inverse - np.eye(6)).max(axis=(-2, -1))
+    singular = singular | (residual > 1e-6)
     pseudo = inverse if square else inverse @ np.swapaxes(jac, -1, -2)
     return pseudo, singular
