@@ -1,6 +1,10 @@
 """Benchmark of the error propagation indices (run on demand, not in the tests).
 
     .venv/bin/python benchmarks/bench_propagation.py [--poses 256] [--samples 32768] [--analytic-poses 10000]
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/bench_propagation.py [--workers 2]
+
+The baseline GEMMs run with the same BLAS threads as the Monte Carlo; numpy's elementwise
+post-processing (squares, square roots, sums) is single-threaded, so compare both settings.
 
 1. Monte-Carlo throughput (pose x samples per second) of :func:`pkmerror.propagation.monte_carlo_indices`
    against plain numpy matrix products of the same shapes in the same run:
@@ -53,6 +57,7 @@ def main():
     parser.add_argument("--analytic-poses", type=int, default=10_000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--chunk-poses", type=int, default=None)
+    parser.add_argument("--workers", type=int, default=1, help="Monte-Carlo threads (use with OPENBLAS_NUM_THREADS=1)")
     args = parser.parse_args()
 
     head = pe.load_mechanism("2pru-1prs")
@@ -69,8 +74,8 @@ def main():
     maps = pr.propagation_maps(em, kin, c.E, c.Eq)
     work = args.poses * args.samples
     pr.monte_carlo_indices(maps.take(slice(0, 4)), 1024, 0)          # warm up
-    t_mc = best_of(lambda: pr.monte_carlo_indices(maps, args.samples, 0, chunk_poses=args.chunk_poses),
-                   args.repeats)
+    t_mc = best_of(lambda: pr.monte_carlo_indices(maps, args.samples, 0, chunk_poses=args.chunk_poses,
+                                                  workers=args.workers), args.repeats)
 
     chunk = args.chunk_poses or pr.DEFAULT_CHUNK_POSES
     tile = pr._TILE
@@ -98,7 +103,8 @@ def main():
 
     t_gemm = best_of(same_gemms, args.repeats)
     t_bare = best_of(bare_product, args.repeats)
-    print(f"\nMonte Carlo, {args.poses} poses x {args.samples} samples (chunk_poses {chunk}, tile {tile}):")
+    print(f"\nMonte Carlo, {args.poses} poses x {args.samples} samples (chunk_poses {chunk}, tile {tile}, "
+          f"workers {args.workers}):")
     print(f"  monte_carlo_indices           {t_mc:8.3f} s  {work / t_mc / 1e6:8.2f} M pose.samples/s")
     print(f"  same GEMMs, plain numpy       {t_gemm:8.3f} s  {work / t_gemm / 1e6:8.2f} M pose.samples/s"
           f"   -> Monte Carlo at {100 * t_gemm / t_mc:5.1f} % of it")

@@ -113,3 +113,14 @@ def test_tolerance_file(tmp_path, head):
     path.write_text("[tolerances]\nposition = -1\n")
     with pytest.raises(PresetError, match="tolerances.position"):
         load_tolerances(path, head)
+
+
+def test_tolerance_file_refines_the_head(tmp_path):
+    from pkmerror.tolerances_io import load_tolerances
+
+    head = pe.load_mechanism("2pru-1prs", **{"tolerances.errors": {"dx_1_0": 0.004}})
+    path = tmp_path / "tol.toml"
+    path.write_text("[tolerances.errors]\ndy_2_0 = 0.003\ndth_1_U1 = 30.0\n")
+    tol = load_tolerances(path, head)
+    assert tol.of("dx_1_0") == 0.004 and tol.of("dy_2_0") == 0.003
+    assert tol.of("dth_1_U1") == pytest.approx(30.0 / 3600 * math.pi / 180)

@@ -108,8 +108,9 @@ def test_coupled_index_is_the_label_by_label_sum_over_E(head, few):
         cols = [n for n, lbl in enumerate(em.labels) if lbl.split("_")[1] == str(limb)]
         sig = np.array([tol.of(em.labels[n]) for n in cols]) / 6
         sq = tol.actuator_offset_mm / 6
-        lin = np.sqrt(np.sum(sig**2 * c.E[:, :3, cols] ** 2, axis=(1, 2)) + sq**2 * np.sum(c.Eq[:, :3, limb - 1] ** 2, -1))
-        ang = np.sqrt(np.sum(sig**2 * c.E[:, 3:, cols] ** 2, axis=(1, 2)) + sq**2 * np.sum(c.Eq[:, 3:, limb - 1] ** 2, -1))
+        offset = c.Eq[:, :, limb - 1]
+        lin = np.sqrt(np.sum(sig**2 * c.E[:, :3, cols] ** 2, axis=(1, 2)) + sq**2 * np.sum(offset[:, :3] ** 2, -1))
+        ang = np.sqrt(np.sum(sig**2 * c.E[:, 3:, cols] ** 2, axis=(1, 2)) + sq**2 * np.sum(offset[:, 3:] ** 2, -1))
         np.testing.assert_allclose(values["etac_l"][:, limb - 1], lin, rtol=1e-12)
         np.testing.assert_allclose(values["etac_a"][:, limb - 1], ang, rtol=1e-12)
     # the full platform error: trace of E Sigma E^T

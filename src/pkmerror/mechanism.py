@@ -383,7 +383,9 @@ def _build(data: dict, where: str) -> Mechanism:
         raise PresetError(f"geometry: the home pose (z = {z_home:.3f} mm, psi = theta = 0) is not feasible "
                           f"({home.reason}); check ra, rb, a, stroke, limits and the limbs' axes")
     try:
-        labels = set(source_errors(mech, "paper68")) | {f"dq_{i}" for i in range(1, 4)}
+        from .errors import offset_labels, passive_labels
+
+        labels = set(source_errors(mech, "paper68")) | set(offset_labels(mech)) | set(passive_labels(mech))
     except InputError as exc:
         raise PresetError(f"limbs: {exc}") from None
     # Validate per-error tolerance overrides against the labels of the error set.

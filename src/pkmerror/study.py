@@ -88,6 +88,10 @@ class Section:
         Figures drawn from the result Dataset only; written to ``figures/NAME.png`` and embedded.
     tables : (Dataset) -> dict[str, (DataFrame, caption)], optional
         Tables written to ``tables/NAME.csv`` and shown in the section.
+    check : (dict) -> dict, optional
+        Validates the section's parameters before any stage runs (raise :class:`InputError`, one
+        line) and returns them normalised (JSON-serialisable: they are stored in the settings).
+        ``compute`` reads them from ``ctx.settings["section_params"][name]``.
     """
 
     name: str
@@ -96,6 +100,7 @@ class Section:
     render: Callable | None = None
     figures: Callable | None = None
     tables: Callable | None = None
+    check: Callable | None = None
 
 
 def optional_sections() -> dict:
@@ -226,8 +231,10 @@ class Study:
         poses : array-like (N, 3), optional
             Study these poses (z mm, psi rad, theta rad) instead of the workspace grid; the workspace
             boundary search still runs (volume, figure).
-        sections : sequence of str
-            Optional sections by name (:func:`optional_sections`).
+        sections : sequence of str or (str, dict)
+            Optional sections by name (:func:`optional_sections`), or ``(name, params)`` to give a
+            section its parameters, e.g. ``("allocate", {"linear_rms_mm": 0.01, "angular_rms_rad": 1e-4})``;
+            the parameters are checked up front and stored in the settings (``section_params``).
         executor : optional
             Where the Monte Carlo runs: None (serial), or anything :func:`pkmerror.parallel.using_executor`
             takes (``{"workers": N}``, ``{"scheduler": ADDRESS}``, an Executor, a dask Client); the numbers are
@@ -247,9 +254,8 @@ class Study:
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
                 raise InputError(f"{name}: must be an integer >= {low}, got {value!r}")
         available = optional_sections() if sections else {}
-        for name in sections:
-            if name not in available:
-                raise InputError(f"section {name}: not available (available: {', '.join(sorted(available)) or 'none'})")
+        section_params = _section_requests(sections, available)
+        sections = tuple(section_params)
         wall_start = time.perf_counter()
         timer = _Timer()
         started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
@@ -282,7 +288,8 @@ class Study:
         settings = dict(samples=int(samples), seed=int(seed), method=method, mc_poses=int(mc_poses),
                         error_set=self.error_set, couple_scale=self.couple_scale, models=list(self.models),
                         propagation_model=self.propagation_model, custom_poses=poses is not None,
-                        workspace=ws.settings, sections=list(sections), exact_poses=int(exact_poses))
+                        workspace=ws.settings, sections=list(sections), exact_poses=int(exact_poses),
+                        section_params=section_params)
 
         stages.set_description("sensitivity")
         with timer.stage("sensitivity"):
@@ -334,6 +341,38 @@ class Study:
         stages.update()
         stages.close()
         return ds
+
+
+def _section_requests(sections, available) -> dict:
+    """``sections`` items (a name, or ``(name, params)``) -> {name: checked params}, in request order.
+
+    A name given twice is one section; its params are those given (twice with different params is an error).
+    """
+    raw = {}
+    for item in sections:
+        if isinstance(item, str):
+            name, params = item, {}
+        elif isinstance(item, (tuple, list)) and len(item) == 2 and isinstance(item[0], str):
+            name, params = item
+        else:
+            raise InputError(f"sections: each item must be a name or (name, params), got {item!r}")
+        if name not in available:
+            raise InputError(f"section {name}: not available (available: {', '.join(sorted(available)) or 'none'})")
+        if not isinstance(params, dict):
+            raise InputError(f"section {name}: params must be a dict, got {type(params).__name__}")
+        if raw.get(name) and params and params != raw[name]:
+            raise InputError(f"section {name}: requested twice with different params")
+        raw[name] = dict(params) or raw.get(name, {})
+    requests = {}
+    for name, params in raw.items():
+        check = available[name].check
+        params = dict(check(params)) if check is not None else params
+        try:
+            json.dumps(params)
+        except (TypeError, ValueError):
+            raise InputError(f"section {name}: params must be JSON-serialisable (numbers, strings, lists)") from None
+        requests[name] = params
+    return requests
 
 
 def _stage_bar(progress):
@@ -425,7 +464,8 @@ def _analytic_stage(head, kin, coeffs, error_model):
     from .propagation import analytic_indices, indices_dataset, propagation_maps
 
     maps = propagation_maps(error_model, kin, coeffs.E, coeffs.Eq, head.tolerances)
-    ds = indices_dataset(analytic_indices(maps), kin.pose.reshape(-1, 3), method="analytic")
+    ds = indices_dataset(analytic_indices(maps, truncate=head.tolerances.truncate), kin.pose.reshape(-1, 3),
+                         method="analytic")
     # The analytic index *is* the RMS and has no sampling error: its _rms / _sem twins carry nothing.
     # "_mean" stays: the exact mean norm of the normal errors, the quantity the paper's Monte Carlo estimates.
     ds = ds.drop_vars([v for v in ds.data_vars if v.endswith(("_rms", "_sem"))])

@@ -9,9 +9,10 @@ keep the head's values.
 from __future__ import annotations
 
 import tomllib
+from dataclasses import replace
 from pathlib import Path
 
-from .errors import offset_labels, source_errors
+from .errors import offset_labels, passive_labels, source_errors
 from .errors_base import PresetError
 from .tolerances import ANGLE_UNITS, Tolerances, parse_tolerances
 
@@ -42,8 +43,14 @@ def tolerances_from_dict(data: dict, head, where: str = "tolerances") -> Toleran
         table.setdefault("actuator_offset", base.actuator_offset_mm)
         table.setdefault("passive_joint", base.passive_joint_rad / factor)
         table.setdefault("truncate", base.truncate)
-    known = set(source_errors(head, "paper68")) | set(source_errors(head, "minimal61")) | set(offset_labels(head))
-    return parse_tolerances(table, angle, known_labels=known, where=where)
+    known = (set(source_errors(head, "paper68")) | set(source_errors(head, "minimal61")) | set(offset_labels(head))
+             | set(passive_labels(head)))
+    parsed = parse_tolerances(table, angle, known_labels=known, where=where)
+    # The file refines the head's tolerances: its per-error and per-limb values win, the rest stay.
+    merged = base.with_overrides({**dict(base.overrides), **dict(parsed.overrides)})
+    merged = replace(parsed, overrides=merged.overrides,
+                     limbs={**{i: dict(k) for i, k in base.limbs.items()}, **{i: dict(k) for i, k in parsed.limbs.items()}})
+    return merged
 
 
 def load_tolerances(path, head) -> Tolerances:

@@ -61,7 +61,8 @@ def _summary(ds, method, statistic="index"):
     t8 = limb_deviation_table(ds, method, statistic)
     t9 = terminal_deviation_table(ds, method, statistic)
     means = t8[["rho_l mean %", "rho_a mean %"]]
-    positive = bool((means.values > 0).all()) and bool((t9.loc[["rho_l (Eq. 20)", "rho_a (Eq. 20)"], "mean %"] > 0).all())
+    terminal = t9.loc[["rho_l (Eq. 20)", "rho_a (Eq. 20)"], "mean %"]
+    positive = bool((means.values > 0).all()) and bool((terminal > 0).all())
     limbs = list(t8.index)
     order = all(t8.loc[i, "rho_l mean %"] > t8.loc[limbs[-1], "rho_l mean %"] and
                 t8.loc[i, "rho_a mean %"] > t8.loc[limbs[-1], "rho_a mean %"] for i in limbs[:-1])
@@ -151,6 +152,7 @@ def propagate_command(out, method, samples, seed, model, couple_scale, error_set
                 fig.savefig(fig_dir / f"{stem}_{m}.png", dpi=110)
     if "montecarlo" in methods:
         attrs = ds.attrs
-        click.echo(f"Monte-Carlo mean / RMS of the norms: {attrs['mean_to_rms_min']:.3f} .. {attrs['mean_to_rms_max']:.3f}")
+        click.echo(f"Monte-Carlo mean / RMS of the norms: {attrs['mean_to_rms_min']:.3f} .. "
+                   f"{attrs['mean_to_rms_max']:.3f}")
     click.echo(f"\n{t8.attrs['note']}")
     click.echo(f"wrote {path}, {tables}/" + (f", {directory / 'figures'}/" if figures else ""))
