@@ -83,6 +83,7 @@ _CACHE_BYTES = 512 * 2**20
 DEFAULT_CHUNK_POSES = 32
 #: samples per GEMM tile: fixed, so the summation order is fixed (speed only, never the chunking)
 _TILE = 1024
+_POSE_TILE = 8   # poses per GEMM, fixed (zero-padded) so the rounding never depends on the chunking
 
 _THREE = 3.0
 _PHI_LO = 0.5 * math.erfc(_THREE / math.sqrt(2.0))   # Phi(-3)
@@ -464,9 +465,19 @@ def _chunk_moments(maps, source, start, stop):
 
     Returns s, q (P, n_limbs, 4) and ps, pq (P, 2) (groups eta_l, eta_a, etac_l, etac_a; platform l, a).
     """
-    P, n_limbs = stop - start, maps.n_limbs
-    stacked = [np.concatenate([ind[start:stop], cou[start:stop]], axis=1).reshape(P * 12, -1)
-               for ind, cou in zip(maps.individual, maps.coupled)]
+    if stop - start > _POSE_TILE:
+        parts = [_chunk_moments(maps, source, a, min(a + _POSE_TILE, stop)) for a in range(start, stop, _POSE_TILE)]
+        return tuple(np.concatenate([part[i] for part in parts]) for i in range(4))
+    n_real, n_limbs = stop - start, maps.n_limbs
+    # Always _POSE_TILE poses (zero-padded): BLAS may round differently for other matrix shapes,
+    # and a fixed shape makes every pose's numbers independent of how the poses are chunked.
+    P = _POSE_TILE
+    stacked = []
+    for ind, cou in zip(maps.individual, maps.coupled):
+        rows = np.concatenate([ind[start:stop], cou[start:stop]], axis=1)
+        padded = np.zeros((P,) + rows.shape[1:])
+        padded[:n_real] = rows
+        stacked.append(padded.reshape(P * 12, -1))
     s, q = np.zeros((P, n_limbs, 4)), np.zeros((P, n_limbs, 4))
     ps, pq = np.zeros((P, 2)), np.zeros((P, 2))
     full = (np.empty((P * 12, _TILE)), np.empty((P, 6, _TILE)), np.empty((P, 4, _TILE)))
@@ -487,7 +498,7 @@ def _chunk_moments(maps, source, start, stop):
                     platform += grouped[:, 6:]   # the platform twist: the sum of the coupled twists
                 _accumulate_norms(twists.reshape(P, 4, 3, T), s[:, k], q[:, k], norm2)
             _accumulate_norms(platform.reshape(P, 2, 3, T), ps, pq, norm2[:, :2])
-    return s, q, ps, pq
+    return s[:n_real], q[:n_real], ps[:n_real], pq[:n_real]
 
 
 def monte_carlo_indices(maps: PropagationMaps, samples: int = 100_000, seed: int = 0, truncate: bool = False,
