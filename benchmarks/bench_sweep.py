@@ -41,18 +41,20 @@ def main():
     pe.sweep("2pru-1prs", params={"ra": params["ra"][:1], "a": params["a"][:1]},
              workspace={"grid_step_deg": args.grid_step})          # warm-up: imports, caches
 
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     serial = pe.sweep("2pru-1prs", **kwargs)
-    serial_s = time.perf_counter() - start
+    serial_s, serial_cpu = time.perf_counter() - start, time.process_time() - cpu
 
     start = time.perf_counter()
     with get_executor(workers=args.workers) as ex:
         startup_s = time.perf_counter() - start
         where = ex.describe()
         ex.client.run(lambda: __import__("pkmerror.sweep"))      # workers import pkmerror before the clock
+        cpu = ex.client.run(time.process_time)
         start = time.perf_counter()
         distributed = pe.sweep("2pru-1prs", executor=ex, **kwargs)
         distributed_s = time.perf_counter() - start
+        worker_cpu = sum(t - cpu[w] for w, t in ex.client.run(time.process_time).items())
 
     if not serial.equals(distributed):
         raise SystemExit("FAIL: serial and distributed sweeps differ")
@@ -62,11 +64,16 @@ def main():
         "serial_s": round(serial_s, 2), "distributed_s": round(distributed_s, 2),
         "cluster_startup_s": round(startup_s, 2), "workers": args.workers,
         "speedup": round(serial_s / distributed_s, 3), "identical": True,
+        # CPU seconds: if the workers' sum is close to the serial run's, a low speed-up is other
+        # load on the cores, not overhead of the distribution
+        "serial_cpu_s": round(serial_cpu, 2), "workers_cpu_s": round(worker_cpu, 2),
+        "cpu_share_of_workers": round(worker_cpu / (args.workers * distributed_s), 3),
         "load_average": [round(v, 2) for v in os.getloadavg()], "cpu_count": os.cpu_count(),
     }
     print(f"sweep of {points} design points (~{poses} workspace poses each): serial {serial_s:.2f} s, "
           f"{where}: {distributed_s:.2f} s (+ {startup_s:.1f} s start-up) -> speed-up {result['speedup']:.2f}x; "
-          f"Datasets identical")
+          f"CPU s serial {serial_cpu:.2f}, workers {worker_cpu:.2f} (they got {result['cpu_share_of_workers']:.0%} "
+          f"of {args.workers} cores); Datasets identical")
     print(json.dumps(result))
 
 

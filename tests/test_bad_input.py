@@ -134,8 +134,6 @@ def test_tolerance_file_paths(tmp_path, capsys):
     _expect_error(capsys, ["ik", "520", "0", "0", "--tolerances", str(tmp_path / "none.toml")], "no such file")
 
 
-@pytest.mark.xfail(strict=True, reason="core: [tolerances.limb.N] for a limb the head does not have is accepted "
-                                       "silently (tolerances_io / Tolerances do not check N <= n_limbs)")
 def test_tolerance_for_a_limb_that_does_not_exist(tmp_path, capsys):
     path = tmp_path / "tolerances.toml"
     path.write_text("[tolerances.limb.5]\nposition = 0.01\n")
@@ -238,9 +236,10 @@ def test_singular_pose_is_flagged_and_propagation_refuses_bad_batches(head):
     assert np.isnan(c.E[1]).all() and np.isfinite(c.E[[0, 2]]).all()       # NaN only at the flagged pose
     alone = ErrorModel(head, 4).evaluate(head.inverse_kinematics(poses[[0, 2], 0], poses[[0, 2], 1], poses[[0, 2], 2]))
     assert np.array_equal(c.E[[0, 2]], alone.E)
-    # propagation_indices refuses a batch with such a pose (one-line InputError), it does not NaN-poison;
-    # pkmerror.parallel.distributed_propagation flags it instead (tests/test_parallel.py)
-    for bad in (SINGULAR_POSE, (520.0, 0.0, math.radians(154.7))):
-        with pytest.raises(InputError, match=r"poses: 1 pose\(s\) .* unreachable or singular") as caught:
-            pe.propagation_indices(head, np.vstack([poses[[0, 2]], bad]), method="analytic")
-        assert "\n" not in str(caught.value)
+    # propagation_indices flags such a pose (valid / reason, NaN in its own rows only)
+    good = pe.propagation_indices(head, poses[[0, 2]], method="analytic")
+    for bad, why in ((SINGULAR_POSE, "singular"), ((520.0, 0.0, math.radians(154.7)), "unreachable")):
+        ds = pe.propagation_indices(head, np.vstack([poses[[0, 2]], bad]), method="analytic")
+        assert ds["valid"].values.tolist() == [True, True, False] and ds["reason"].values[2] == why
+        assert np.isnan(ds["etac_l"].values[2]).all()
+        np.testing.assert_array_equal(ds["etac_l"].values[:2], good["etac_l"].values)

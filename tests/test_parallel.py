@@ -126,6 +126,15 @@ def test_two_workers_are_bit_identical_to_serial(cluster, maps, reference):
     assert cluster.client is not None
 
 
+def test_joining_a_scheduler_does_not_shut_it_down(cluster, maps, reference):
+    with get_executor(scheduler=cluster.address) as joined:
+        assert joined.kind == "scheduler" and joined.n_workers == 2
+        _same(distributed_monte_carlo(maps, SAMPLES, SEED, executor=joined, chunk_poses=6), reference)
+    assert map_chunks(_square, [3], cluster) == [9]        # the cluster lives on
+    with using_executor({"scheduler": cluster.address, "workers": None}) as ex:
+        assert map_chunks(_square, [4], ex) == [16]
+
+
 def test_resume_on_another_executor_gives_the_same_numbers(cluster, maps, reference, tmp_path, monkeypatch):
     import pkmerror.parallel as par
 
@@ -177,12 +186,14 @@ def test_distributed_propagation_flags_bad_poses_and_matches_propagation(cluster
     ref = propagation_indices(head, batch[keep], method="montecarlo", samples=3000, seed=4)
     assert np.isinf(ds["condition"].values[~valid]).all()
     for name in ref.data_vars:
+        if name in ("valid", "reason"):
+            continue
         values = ds[name].values
         if name != "condition":
             assert np.isnan(values[~valid]).all(), name
         assert np.array_equal(values[keep], ref[name].values), name
     serial = distributed_propagation(head, batch, 3000, 4)
-    for name in ref.data_vars:
+    for name in (n for n in ref.data_vars if n not in ("valid", "reason")):
         assert np.array_equal(serial[name].values, ds[name].values, equal_nan=True), name
 
 

@@ -318,14 +318,16 @@ def test_truncated_sampling_stays_within_half_the_tolerance(head, few):
 # ------------------------------------------------------------------------------------------------
 def test_dataset_is_labelled_and_round_trips(tmp_path, head, few):
     ds = pe.propagation_indices(head, few[0], method="both", samples=3000, seed=1)
-    assert dict(ds.sizes) == {"method": 2, "pose": 3, "limb": 3}
+    assert dict(ds.sizes) == {"estimator": 2, "pose": 3, "limb": 3}
     assert list(ds["limb"].values) == [1, 2, 3]
     assert ds["z"].attrs["units"] == "mm" and ds["rho_l"].attrs["units"] == "1"
     for name in ds.data_vars:
+        if name in ("valid", "reason"):
+            continue
         assert "units" in ds[name].attrs, name
         assert np.all(np.isfinite(ds[name].values)), name
     assert ds["feasible"].values.all()
-    an = ds.sel({"method": "analytic"})
+    an = ds.sel(estimator="analytic")
     np.testing.assert_array_equal(an["eta_l"], an["eta_l_rms"])
     path = tmp_path / "p.nc"
     ds.to_netcdf(path)
@@ -381,7 +383,7 @@ def test_bad_input_is_rejected_with_a_clear_message(head, few):
         pe.propagation_indices(head, poses, method="montecarlo", seed=-1)
     with pytest.raises(InputError, match="poses"):
         pe.propagation_indices(head, np.zeros((2, 2)))
-    with pytest.raises(InputError, match="unreachable or singular"):
+    with pytest.raises(InputError, match="no pose is reachable"):
         pe.propagation_indices(head, [[head.z_home, 1.5, 1.5]])    # the links cannot reach
     with pytest.raises(InputError, match="model"):
         pe.propagation_indices(head, poses, model=7)
@@ -439,7 +441,7 @@ def test_cli_writes_dataset_tables_and_figures(tmp_path, head):
     import xarray as xr
 
     ds = xr.open_dataset(out / "propagation.nc")
-    assert list(ds["method"].values) == ["analytic", "montecarlo"] and ds.sizes["pose"] == 18
+    assert list(ds["estimator"].values) == ["analytic", "montecarlo"] and ds.sizes["pose"] == 18
     for stem in ("table8_analytic", "table9_montecarlo", "table8_analytic_meannorm"):
         assert (out / "tables" / f"{stem}.csv").exists() and (out / "tables" / f"{stem}.md").exists()
     assert (out / "figures" / "fig8_linear_montecarlo.png").stat().st_size > 10_000

@@ -323,3 +323,185 @@ def _outputs(output):
     if not output or len(set(output)) != len(output):
         raise InputError(f"output: must name distinct outputs, got {output!r}")
     return output
+
+
+# --------------------------------------------------------------------------------------------
+# the optional report section of ``pkmerror analyze`` (issue 7 item 4): ``--sobol``
+
+#: parameters of the "sobol" section: N of Saltelli's scheme and the number of workspace poses
+SOBOL_SECTION_DEFAULTS = {"samples": 1024, "poses": 20}
+#: the groupings of the section: result dimension -> ``groups`` argument of :func:`sobol_indices`
+_SECTION_GROUPINGS = {"sobol_limb": "limb", "sobol_kind": "kind"}
+
+
+def _section_params(params: dict) -> dict:
+    """Validated parameters of the "sobol" section: ``samples`` (a power of two >= 64), ``poses`` (>= 1)."""
+    unknown = sorted(set(params) - set(SOBOL_SECTION_DEFAULTS))
+    if unknown:
+        raise InputError(f"section sobol: unknown parameter {unknown[0]} (allowed: {', '.join(SOBOL_SECTION_DEFAULTS)})")
+    out = {}
+    for key, default in SOBOL_SECTION_DEFAULTS.items():
+        value = params.get(key, default)
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise InputError(f"section sobol: {key} must be an integer >= 1, got {value!r}")
+        out[key] = int(value)
+    n = out["samples"]
+    if n < 64 or n & (n - 1):
+        raise InputError(f"section sobol: samples must be a power of two >= 64 (Sobol' sequence balance), got {n}")
+    return out
+
+
+def _section_compute(ctx):
+    """Sobol' indices of every output (components, linear and angular norms) per error, per limb and per
+    kind, at ``poses`` poses spread over the study's poses; the volumetric indices (Eq. 16) of the
+    propagation model over all study poses, offsets included, beside them."""
+    import xarray as xr
+
+    from .study import _spread_subset
+
+    params = ctx.settings["section_params"]["sobol"]
+    index = _spread_subset(len(ctx.poses), params["poses"])
+    poses = ctx.poses[index]
+    options = dict(output="all", samples=params["samples"], seed=ctx.seed, model=ctx.propagation_model,
+                   error_set=ctx.settings["error_set"], couple_scale=ctx.settings["couple_scale"])
+    per_error = sobol_indices(ctx.head, poses, progress=ctx.progress, **options)
+    labels = [str(x) for x in per_error["error"].values]
+    dims = ("sobol_output", "sobol_pose", "sobol_input")
+    data = {}
+    for key in ("S1", "ST", "S1_conf", "ST_conf"):
+        var = per_error[key].transpose("output", "pose", "error")
+        data[f"sobol_{key}"] = (dims, var.values, dict(var.attrs))
+    for key in ("S1_mean", "ST_mean"):
+        var = per_error[key].transpose("output", "error")
+        data[f"sobol_{key}"] = (("sobol_output", "sobol_input"), var.values, dict(var.attrs))
+    data["sobol_variance"] = (("sobol_output", "sobol_pose"), per_error["variance"].transpose("output", "pose").values,
+                              {"long_name": "variance of the output", "units": "mm^2 (dx dy dz linear), rad^2 (da db dg angular)"})
+    coords = {
+        "sobol_output": ("sobol_output", list(OUTPUTS), {"long_name": "terminal output: twist component of o' or error norm"}),
+        "sobol_output_unit": ("sobol_output", [_UNITS[o] for o in OUTPUTS]),
+        "sobol_pose": ("sobol_pose", np.arange(index.size)),
+        "sobol_pose_index": ("sobol_pose", index, {"long_name": "index into pose of the Sobol poses"}),
+        "sobol_input": ("sobol_input", labels, {"long_name": "source error or actuator offset (Sobol input)"}),
+        "sobol_input_unit": ("sobol_input", per_error["unit"].values.astype(str)),
+        "sobol_sigma": ("sobol_input", per_error["sigma"].values, {"units": "mm or rad (sobol_input_unit)",
+                                                                   "long_name": "standard deviation (tolerance / 6)"}),
+    }
+    for dim, groups in _SECTION_GROUPINGS.items():
+        grouped = sobol_indices(ctx.head, poses, groups=groups, **options)
+        coords[dim] = (dim, [str(g) for g in grouped["group"].values], {"long_name": f"Sobol group (by {groups})"})
+        for key in ("S1", "ST", "S1_conf", "ST_conf"):
+            var = grouped[key].transpose("output", "pose", "group")
+            data[f"{dim}_{key}"] = (("sobol_output", "sobol_pose", dim), var.values, dict(var.attrs))
+        for key in ("S1_mean", "ST_mean"):
+            var = grouped[key].transpose("output", "group")
+            data[f"{dim}_{key}"] = (("sobol_output", dim), var.values, dict(var.attrs))
+    # Volumetric indices (Eq. 16) of the propagation model over every valid study pose, offsets included.
+    coefficients = ctx.coefficients[ctx.propagation_model]
+    E = np.concatenate([coefficients.E, coefficients.Eq], axis=-1)
+    if list(ctx.labels) + [lbl for lbl in labels if lbl.startswith("dq_")] != labels:
+        raise RuntimeError("sobol section: Sobol inputs and study labels differ")
+    valid = np.asarray(coefficients.valid) & np.all(np.isfinite(E), axis=(-2, -1))
+    squared = E[valid] ** 2
+    data["sobol_mu_p"] = ("sobol_input", np.sqrt(squared[:, :3].sum(1)).mean(0),
+                          {"units": "mm per unit error", "long_name": "volumetric linear sensitivity (Eq. 16), all study poses"})
+    data["sobol_mu_o"] = ("sobol_input", np.sqrt(squared[:, 3:].sum(1)).mean(0),
+                          {"units": "rad per unit error", "long_name": "volumetric angular sensitivity (Eq. 16), all study poses"})
+    attrs = {"sobol_samples": params["samples"], "sobol_evaluations_per_pose": int(per_error.attrs["evaluations"]),
+             "sobol_seed": int(ctx.seed), "sobol_model": int(ctx.propagation_model),
+             "sobol_method": per_error.attrs["method"], "sobol_conf_level": float(per_error.attrs["conf_level"]),
+             "sobol_num_resamples": int(per_error.attrs["num_resamples"])}
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def _section_render(ds) -> str:
+    """The section's summary from the result Dataset: settings, the leading errors and groups of each norm."""
+    from .report import html
+
+    a = ds.attrs
+    parts = [html.paragraph(
+        f"Sobol' first-order (S1) and total (ST) indices of the terminal outputs of model {a['sobol_model']}, the "
+        f"source errors and actuator offsets drawn from N(0, (t/6)^2) with the head's tolerances; SALib's "
+        f"Saltelli-2010 estimators on a scrambled Sobol' sequence, N = {a['sobol_samples']} "
+        f"({a['sobol_evaluations_per_pose']} evaluations per pose), seed {a['sobol_seed']}, at "
+        f"{ds.sizes['sobol_pose']} poses spread over the {ds.sizes['pose']} study poses; the means over those poses are "
+        "shown. Unlike the volumetric indices (Eq. 16, per unit error), they weigh each error by its tolerance. "
+        "For a twist component the indices equal E_jk^2 sigma_k^2 / sum E^2 sigma^2; for the norms ST - S1 measures "
+        "the interactions, and it is large: a norm is even in every error (zero-mean errors), so E[|dp| | e_k] "
+        "hardly moves with e_k and S1 stays small; rank the errors by ST.")]
+    items = []
+    for output in ("linear", "angular"):
+        st = ds["sobol_ST_mean"].sel(sobol_output=output)
+        s1 = ds["sobol_S1_mean"].sel(sobol_output=output)
+        top = np.argsort(-st.values)[:5]
+        leading = ", ".join(f"{ds['sobol_input'].values[i]} (ST {st.values[i]:.3f})" for i in top)
+        limbs = ", ".join(f"{g} {v:.3f}" for g, v in zip(ds["sobol_limb"].values,
+                                                          ds["sobol_limb_S1_mean"].sel(sobol_output=output).values))
+        kinds = ", ".join(f"{g} {v:.3f}" for g, v in zip(ds["sobol_kind"].values,
+                                                          ds["sobol_kind_S1_mean"].sel(sobol_output=output).values))
+        items.append((f"{output} error norm", f"sum of S1 {float(s1.sum()):.3f}; leading errors: {leading}; S1 by limb: "
+                                              f"{limbs}; by kind: {kinds}"))
+    parts.append(html.definition_list(items))
+    return "".join(parts)
+
+
+def _section_figures(ds) -> dict:
+    from .plots.beyond import sobol_error_figure, sobol_group_figure, volumetric_share
+
+    norms = ["linear", "angular"]
+    sel = {"sobol_output": norms}
+    sigma = ds["sobol_sigma"].values
+    reference = np.stack([volumetric_share(ds["sobol_mu_p"].values, sigma),
+                          volumetric_share(ds["sobol_mu_o"].values, sigma)])
+    fig = sobol_error_figure(ds["sobol_input"].values, norms, ds["sobol_S1_mean"].sel(sel).values,
+                             ds["sobol_ST_mean"].sel(sel).values, reference=reference,
+                             reference_label="volumetric share (mu sigma)^2 / sum (mu sigma)^2")
+    caption = (f"Sobol' indices of the linear (mm) and angular (rad) error norms per source error, means over "
+               f"{ds.sizes['sobol_pose']} workspace poses (N = {ds.attrs['sobol_samples']}); dots: the volumetric "
+               "index (Eq. 16: mu_p for the linear norm, mu_o for the angular) weighted by the error's sigma, as a share")
+    groups = sobol_group_figure({
+        "by limb": (ds["sobol_limb"].values, ds["sobol_limb_S1_mean"].sel(sel).values, ds["sobol_limb_ST_mean"].sel(sel).values),
+        "by kind": (ds["sobol_kind"].values, ds["sobol_kind_S1_mean"].sel(sel).values, ds["sobol_kind_ST_mean"].sel(sel).values),
+    }, norms)
+    return {"sobol_errors": (fig, caption),
+            "sobol_groups": (groups, "Sobol' indices of the linear and angular error norms per group (SALib groups: by "
+                                     "limb, the limb's source errors and its dq_i; by kind), means over the Sobol poses")}
+
+
+def _section_tables(ds) -> dict:
+    import pandas as pd
+
+    unit = ds["sobol_input_unit"].values.astype(str)
+    columns = {"unit": unit, "sigma": ds["sobol_sigma"].values}
+    for output in ("linear", "angular"):
+        for key in ("S1", "ST"):
+            columns[f"{key} {output}"] = ds[f"sobol_{key}_mean"].sel(sobol_output=output).values
+    columns["mu_p (Eq. 16)"] = ds["sobol_mu_p"].values
+    columns["mu_p unit"] = np.where(unit == "rad", "mm/rad", "mm/mm")
+    columns["mu_o (Eq. 16)"] = ds["sobol_mu_o"].values
+    columns["mu_o unit"] = np.where(unit == "rad", "rad/rad", "rad/mm")
+    errors = pd.DataFrame(columns, index=pd.Index(ds["sobol_input"].values.astype(str), name="label"))
+    rows = []
+    for dim, grouping in (("sobol_limb", "limb"), ("sobol_kind", "kind")):
+        for i, group in enumerate(ds[dim].values):
+            row = {"grouping": grouping, "group": str(group)}
+            for output in ("linear", "angular"):
+                for key in ("S1", "ST"):
+                    row[f"{key} {output}"] = float(ds[f"{dim}_{key}_mean"].sel(sobol_output=output).values[i])
+            rows.append(row)
+    groups = pd.DataFrame(rows).set_index("group")
+    return {"sobol_errors": (errors, "Sobol' indices of the error norms (means over the Sobol poses) beside the "
+                                     "volumetric indices mu_p, mu_o (Eq. 16, all study poses)"),
+            "sobol_groups": (groups, "Sobol' indices of the error norms per group (means over the Sobol poses)")}
+
+
+def report_section():
+    """The "sobol" section of ``pkmerror analyze`` (:class:`pkmerror.study.Section`).
+
+    Parameters (``Study.run(sections=[("sobol", {...})])``): ``samples`` (N, a power of two, default 1024)
+    and ``poses`` (default 20, spread over the study's poses).  Result variables are prefixed ``sobol_``
+    (dims ``sobol_output``, ``sobol_pose``, ``sobol_input``, ``sobol_limb``, ``sobol_kind``).
+    """
+    from .study import Section
+
+    return Section("sobol", "Global sensitivity (Sobol' indices)", _section_compute, render=_section_render,
+                   figures=_section_figures, tables=_section_tables, check=_section_params)

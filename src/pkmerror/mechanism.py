@@ -8,6 +8,7 @@ what is allowed.  Internal units are mm and rad.
 from __future__ import annotations
 
 import copy
+import copyreg
 import hashlib
 import json
 import math
@@ -24,6 +25,19 @@ from .errors_base import InputError, PresetError
 from .tolerances import ANGLE_UNITS, Tolerances, parse_tolerances
 
 __all__ = ["Limb", "Mechanism", "load_mechanism", "presets", "LIMB_TYPES"]
+
+
+def _rebuild_mappingproxy(data):
+    return MappingProxyType(data)
+
+
+def _reduce_mappingproxy(proxy):
+    return _rebuild_mappingproxy, (dict(proxy),)
+
+
+# Heads and tolerance sets keep read-only mappings; pickle (and Dask's cloudpickle, which consults
+# copyreg) cannot ship those by default, so teach it to rebuild them.
+copyreg.pickle(MappingProxyType, _reduce_mappingproxy)
 
 #: limb types the engine knows: a prismatic actuator on the base, a revolute joint whose axis is
 #: normal to the limb plane, and a distal universal (2 revolutes) or spherical (3 revolutes) joint.
@@ -357,6 +371,7 @@ def _build(data: dict, where: str) -> Mechanism:
         raise PresetError(f"models.default: must be one of {sorted(models)}, got {default_model!r}")
 
     tolerances = parse_tolerances(data["tolerances"], tol_angle)
+    check_tolerance_limbs(tolerances, len(limbs))
 
     mech = Mechanism(
         name=name,
@@ -395,6 +410,13 @@ def _build(data: dict, where: str) -> Mechanism:
     for model, rows in models.items():
         _check_model_rank(mech, model, rows)
     return mech
+
+
+def check_tolerance_limbs(tolerances, n_limbs):
+    """Reject ``[tolerances.limb.N]`` tables for limbs the head does not have."""
+    for limb in tolerances.limbs:
+        if not 1 <= int(limb) <= n_limbs:
+            raise PresetError(f"tolerances.limb.{limb}: the head has limbs 1..{n_limbs}")
 
 
 def _check_model_rank(mech, model, rows):

@@ -218,6 +218,7 @@ class ErrorModel:
         pseudo, singular = _generalized_inverse(jac)
         condition[...] = np.where(singular, np.inf,
                                   np.linalg.norm(jac, axis=(-2, -1)) * np.linalg.norm(pseudo, axis=(-2, -1)))
+        condition[...] = np.where(reachable, condition, np.inf)   # no J without a real assembly
         valid[...] = reachable & (condition < self.singular_condition)
         pseudo = pseudo[..., OUTPUT_ORDER, :]   # output rows dx..dg
         # E is built column-major, (S, n, 6), so each slot writes contiguous rows.

@@ -750,8 +750,10 @@ def _dataset_from_maps(error_model, maps, poses, *, method, samples, seed, toler
     attrs = dict(results[1].attrs)
     attrs["method"] = "analytic,montecarlo"
     attrs["estimator"] = "analytic: exact RMS; montecarlo: mean of the norm over the samples"
-    both = xr.concat(results, dim="method", combine_attrs="override")
-    both = both.assign_coords(method=("method", ["analytic", "montecarlo"], {"long_name": "estimator of the indices"}))
+    # Not "method": that name would clash with the `method=` keyword of xarray's .sel().
+    both = xr.concat(results, dim="estimator", combine_attrs="override")
+    both = both.assign_coords(estimator=("estimator", ["analytic", "montecarlo"],
+                                         {"long_name": "estimator of the indices"}))
     for name in _INDEX_NAMES + ("platform_l", "platform_a"):
         both[name].attrs["long_name"] = results[0][name].attrs["long_name"].replace(
             "exact RMS", "analytic: exact RMS, montecarlo: mean of the norm")
@@ -816,37 +818,53 @@ def propagation_indices(head, poses, method: str = "analytic", model: int | None
     tolerances = head.tolerances if tolerances is None else tolerances
     from tqdm.auto import tqdm
 
-    parts, conditions, feasible = [], [], []
+    parts, conditions, feasible, valid, reasons = [], [], [], [], []
     for start in tqdm(range(0, len(poses), _MODEL_CHUNK), desc="error model", unit="chunk",
                       disable=not progress, leave=False):
         chunk = poses[start:start + _MODEL_CHUNK]
         kin = inverse_kinematics(head, chunk[:, 0], chunk[:, 1], chunk[:, 2])
         c = error_model.evaluate(kin)
+        reason = np.where(c.valid, "", np.where((kin.status & 1) != 0, "unreachable", "singular"))
         if not np.all(c.valid):
-            bad = start + np.flatnonzero(~c.valid)
-            z, psi, theta = poses[bad[0]]
-            raise InputError(f"poses: {len(bad)} pose(s) in poses[{start}:{start + len(chunk)}] unreachable or "
-                             f"singular, first pose {bad[0]} = (z {z:g} mm, psi {psi:g} rad, theta {theta:g} rad)")
-        parts.append(propagation_maps(error_model, kin, c.E, c.Eq, tolerances))
+            # Unreachable or singular poses are flagged (valid / reason) and left out of the numbers.
+            ok = c.valid
+            kin = inverse_kinematics(head, chunk[ok, 0], chunk[ok, 1], chunk[ok, 2])
+            c = error_model.evaluate(kin)
+        if kin.shape[0]:
+            parts.append(propagation_maps(error_model, kin, c.E, c.Eq, tolerances))
         conditions.append(c.condition)
         feasible.append(kin.feasible)
+        valid.append(reason == "")
+        reasons.append(reason)
+    valid = np.concatenate(valid)
+    if not parts:
+        raise InputError("poses: no pose is reachable and non-singular")
     maps = _concat_maps(parts) if len(parts) > 1 else parts[0]
-    return _dataset_from_maps(error_model, maps, poses, method=method, samples=samples, seed=seed,
-                              tolerances=tolerances, truncate=truncate, chunk_poses=chunk_poses, progress=progress,
-                              condition=np.concatenate(conditions), feasible=np.concatenate(feasible),
-                              workers=workers)
+    ds = _dataset_from_maps(error_model, maps, poses[valid], method=method, samples=samples, seed=seed,
+                            tolerances=tolerances, truncate=truncate, chunk_poses=chunk_poses, progress=progress,
+                            condition=np.concatenate(conditions), feasible=np.concatenate(feasible),
+                            workers=workers)
+    if not np.all(valid):
+        ds = ds.assign_coords(pose=np.flatnonzero(valid)).reindex(pose=np.arange(len(poses)))
+        ds = ds.assign_coords(z=("pose", poses[:, 0], ds["z"].attrs), psi=("pose", poses[:, 1], ds["psi"].attrs),
+                              theta=("pose", poses[:, 2], ds["theta"].attrs))
+        if "feasible" in ds.coords or "feasible" in ds:
+            ds["feasible"] = ds["feasible"].fillna(False).astype(bool)
+    ds["valid"] = ("pose", valid, {"long_name": "pose reachable and J non-singular; NaN indices where False"})
+    ds["reason"] = ("pose", np.concatenate(reasons).astype(str), {"long_name": "why a pose is not valid"})
+    return ds
 
 
 # ----------------------------------------------------------------------------------------------
 # Tables 8 and 9
 # ----------------------------------------------------------------------------------------------
 def _select(ds, method):
-    if "method" in ds.dims:
-        methods = list(ds["method"].values)
+    if "estimator" in ds.dims:
+        methods = list(ds["estimator"].values)
         method = methods[0] if method is None else method
         if method not in methods:
             raise InputError(f"method: must be one of {', '.join(methods)}, got {method!r}")
-        return ds.sel({"method": method}).drop_vars("method"), method
+        return ds.sel(estimator=method).drop_vars("estimator"), method
     if method is not None and method != ds.attrs.get("method"):
         raise InputError(f"method: the Dataset holds {ds.attrs.get('method')}, got {method!r}")
     return ds, ds.attrs.get("method")

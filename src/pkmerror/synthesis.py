@@ -589,3 +589,230 @@ def check_allocation(head, allocation: Allocation, poses=None, samples: int = 20
     return xr.Dataset(data, coords={"pose": np.arange(len(poses)), "z": ("pose", poses[:, 0], {"units": "mm"}),
                                     "psi": ("pose", poses[:, 1], {"units": "rad"}),
                                     "theta": ("pose", poses[:, 2], {"units": "rad"})}, attrs=attrs)
+
+
+# --------------------------------------------------------------------------------------------
+# the optional report section of ``pkmerror analyze`` (issue 7 item 4): ``--allocate SPEC``
+
+#: parameters of the "allocate" section beside the spec: heads of the Monte-Carlo and exact checks
+ALLOCATE_SECTION_DEFAULTS = {"check_samples": 20_000, "exact_heads": 400, "check_poses": 20}
+
+
+def allocation_spec(text: str, name: str = "--allocate") -> tuple:
+    """Parse an allocation spec ``"LINEAR_MM,ANGULAR_RAD"`` (e.g. ``"0.01,1e-4"``) -> (mm, rad).
+
+    Raises :class:`InputError` (one line naming ``name``) unless both are finite numbers > 0.
+    """
+    parts = str(text).split(",")
+    usage = f"{name}: must be LINEAR_MM,ANGULAR_RAD (RMS linear error mm, RMS angular error rad, e.g. 0.01,1e-4)"
+    if len(parts) != 2:
+        raise InputError(f"{usage}, got {text!r}")
+    values = []
+    for part, what in zip(parts, ("LINEAR_MM", "ANGULAR_RAD")):
+        try:
+            value = float(part)
+        except ValueError:
+            raise InputError(f"{usage}; {what} {part.strip()!r} is not a number") from None
+        if not math.isfinite(value) or value <= 0:
+            raise InputError(f"{usage}; {what} must be finite and > 0, got {part.strip()}")
+        values.append(value)
+    return tuple(values)
+
+
+def _section_params(params: dict) -> dict:
+    """Validated parameters of the "allocate" section (the spec is required)."""
+    unknown = sorted(set(params) - {"linear_rms_mm", "angular_rms_rad", *ALLOCATE_SECTION_DEFAULTS})
+    if unknown:
+        raise InputError(f"section allocate: unknown parameter {unknown[0]} (allowed: linear_rms_mm, angular_rms_rad, "
+                         f"{', '.join(ALLOCATE_SECTION_DEFAULTS)})")
+    if "linear_rms_mm" not in params or "angular_rms_rad" not in params:
+        raise InputError("section allocate: needs the spec linear_rms_mm and angular_rms_rad "
+                         "(command line: --allocate LINEAR_MM,ANGULAR_RAD, e.g. --allocate 0.01,1e-4)")
+    out = {"linear_rms_mm": _positive("section allocate: linear_rms_mm", params["linear_rms_mm"]),
+           "angular_rms_rad": _positive("section allocate: angular_rms_rad", params["angular_rms_rad"])}
+    for key, default in ALLOCATE_SECTION_DEFAULTS.items():
+        value = params.get(key, default)
+        low = 1 if key == "check_poses" else 0
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+            raise InputError(f"section allocate: {key} must be an integer >= {low}, got {value!r}")
+        out[key] = int(value)
+    if 0 < out["check_samples"] < 100:
+        raise InputError(f"section allocate: check_samples must be 0 (no check) or >= 100, got {out['check_samples']}")
+    return out
+
+
+def _section_compute(ctx):
+    """Allocate on the study's poses (the workspace grid, or the poses given to ``Study.run``).
+
+    The error model is the study's propagation model with its error set and couple scale; E is
+    evaluated again by :func:`allocate_tolerances` (its API takes poses, not coefficients: ~0.5 s on
+    the 13534 workspace poses).
+    """
+    import xarray as xr
+
+    from .study import _spread_subset
+
+    params = ctx.settings["section_params"]["allocate"]
+    settings = ctx.settings
+    alloc = allocate_tolerances(ctx.head, params["linear_rms_mm"], params["angular_rms_rad"], poses=ctx.poses,
+                                model=ctx.propagation_model, error_set=settings["error_set"],
+                                couple_scale=settings["couple_scale"], progress=ctx.progress)
+    labels = list(alloc.tolerances)
+    allocated = np.array([alloc.tolerances[k] for k in labels])
+    preset = np.array([alloc.preset[k] for k in labels])
+    data = {
+        "allocate_tolerance": ("allocated", allocated,
+                               {"long_name": "allocated tolerance (full width, sigma = t/6)", "units": "mm or rad (allocated_unit)"}),
+        "allocate_preset_tolerance": ("allocated", preset, {"long_name": "preset tolerance (full width)",
+                                                              "units": "mm or rad (allocated_unit)"}),
+        "allocate_uniform_tolerance": ("allocated", preset * alloc.uniform_factor,
+                                       {"long_name": "cheapest uniform scaling of the preset meeting the spec",
+                                        "units": "mm or rad (allocated_unit)"}),
+        "allocate_cost_weight": ("allocated", np.array([alloc.weights[k] for k in labels]),
+                                 {"long_name": "cost weight c_k of sum c_k / t_k"}),
+        "allocate_rms_linear": ("pose", alloc.rms_linear,
+                                {"units": "mm", "long_name": "analytic RMS linear error of o' with the allocated tolerances"}),
+        "allocate_rms_angular": ("pose", alloc.rms_angular,
+                                 {"units": "rad", "long_name": "analytic RMS angular error with the allocated tolerances"}),
+    }
+    coords = {
+        "pose": ("pose", np.arange(len(ctx.poses))),
+        "allocated": ("allocated", labels, {"long_name": "allocated label: source errors, then dq_1..dq_3"}),
+        "allocated_unit": ("allocated", [_unit(k) for k in labels]),
+        "allocated_bound": ("allocated", [alloc.at_bounds.get(k, "none") for k in labels],
+                            {"long_name": "stopped by the factor bounds (lower, upper) or none"}),
+    }
+    if alloc.binding:
+        data.update({
+            "allocate_binding_pose": ("allocate_binding", np.array([b.pose_index for b in alloc.binding]),
+                                      {"long_name": "index into pose of a binding constraint"}),
+            "allocate_binding_quantity": ("allocate_binding", [b.quantity for b in alloc.binding],
+                                          {"long_name": "linear (mm) or angular (rad) RMS"}),
+            "allocate_binding_rms": ("allocate_binding", np.array([b.rms for b in alloc.binding]),
+                                     {"units": "mm or rad (allocate_binding_quantity)"}),
+            "allocate_binding_multiplier": ("allocate_binding", np.array([b.multiplier for b in alloc.binding]),
+                                            {"long_name": "Lagrange multiplier (normalised problem)"}),
+        })
+    attrs = {
+        "allocate_linear_rms_mm": alloc.linear_rms_mm, "allocate_angular_rms_rad": alloc.angular_rms_rad,
+        "allocate_cost": alloc.cost, "allocate_preset_cost": alloc.preset_cost,
+        "allocate_uniform_cost": alloc.uniform_cost, "allocate_uniform_factor": alloc.uniform_factor,
+        "allocate_saving": alloc.saving, "allocate_model": alloc.model,
+        "allocate_cost_definition": "sum_k c_k / t_k, c_k = 1 (1/mm and 1/rad terms added as numbers)",
+        "allocate_seconds": float(alloc.info["seconds"]), "allocate_rounds": int(alloc.info["rounds"]),
+    }
+    if params["check_samples"]:
+        # Sampled heads at the binding poses and at poses spread over the study's poses.
+        index = np.unique(np.r_[np.array([b.pose_index for b in alloc.binding], dtype=int),
+                                _spread_subset(len(ctx.poses), params["check_poses"])])
+        check = check_allocation(ctx.head, alloc, poses=ctx.poses[index], samples=params["check_samples"],
+                                 exact_heads=params["exact_heads"], seed=ctx.seed)
+        coords["allocate_check_pose_index"] = ("allocate_check", index,
+                                               {"long_name": "index into pose of the check poses"})
+        for name, var in check.data_vars.items():
+            data[f"allocate_check_{name}"] = ("allocate_check", var.values, dict(var.attrs))
+        attrs.update({f"allocate_check_{k}": v for k, v in check.attrs.items()
+                      if k in ("samples", "exact_heads", "exact_heads_within_everywhere", "exact_vs_linear_max_relative")})
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def _section_pose_text(ds, index) -> str:
+    return (f"pose {int(index)} (z {float(ds['z'][index]):.1f} mm, psi {math.degrees(float(ds['psi'][index])):.1f} deg, "
+            f"theta {math.degrees(float(ds['theta'][index])):.1f} deg)")
+
+
+def _section_render(ds) -> str:
+    """The section's summary from the result Dataset: spec, cost against uniform scaling, binding poses."""
+    from .report import html
+
+    a = ds.attrs
+    parts = [html.paragraph(
+        f"Tolerances of least cost sum c_k/t_k (c_k = 1) such that the analytic RMS terminal error of model "
+        f"{a['allocate_model']} stays within {a['allocate_linear_rms_mm']:g} mm (linear) and "
+        f"{a['allocate_angular_rms_rad']:g} rad (angular) at all {ds.sizes['pose']} study poses; the 68 source "
+        "errors and the actuator zero offsets dq_1..dq_3 are allocated, passive joint-motion tolerances stay as given.")]
+    parts.append(html.definition_list([
+        ("cost, allocated", f"{a['allocate_cost']:.6g}"),
+        ("cost, cheapest uniform scaling", f"{a['allocate_uniform_cost']:.6g} (factor {a['allocate_uniform_factor']:.4g} "
+                                           "x every preset tolerance)"),
+        ("cost, preset", f"{a['allocate_preset_cost']:.6g}"),
+        ("saving vs uniform scaling", f"{100 * a['allocate_saving']:.1f} %"),
+        ("max RMS with the allocation", f"linear {float(ds['allocate_rms_linear'].max()):.4g} mm, angular "
+                                        f"{float(ds['allocate_rms_angular'].max()):.4g} rad"),
+        ("at the factor bounds", ", ".join(str(k) for k, b in zip(ds["allocated"].values, ds["allocated_bound"].values)
+                                           if b != "none") or "none"),
+    ]))
+    if "allocate_binding_pose" in ds:
+        items = [f"{q} at {_section_pose_text(ds, p)}, multiplier {m:.3g}" for p, q, m in zip(
+            ds["allocate_binding_pose"].values, ds["allocate_binding_quantity"].values,
+            ds["allocate_binding_multiplier"].values)]
+        parts.append(html.paragraph("Binding constraints: " + "; ".join(items) + "."))
+    if "allocate_check_rms_mc_linear" in ds:
+        text = (f"Check with {a['allocate_check_samples']} Monte-Carlo heads (first-order) at "
+                f"{ds.sizes['allocate_check']} poses (the binding ones and spread ones): max RMS / spec linear "
+                f"{float(ds['allocate_check_rms_mc_linear'].max()) / a['allocate_linear_rms_mm']:.4f}, angular "
+                f"{float(ds['allocate_check_rms_mc_angular'].max()) / a['allocate_angular_rms_rad']:.4f}.")
+        if "allocate_check_rms_exact_linear" in ds:
+            text += (f" Exact perturbed mechanism, {a['allocate_check_exact_heads']} heads: max RMS / spec linear "
+                     f"{float(ds['allocate_check_rms_exact_linear'].max()) / a['allocate_linear_rms_mm']:.4f}, angular "
+                     f"{float(ds['allocate_check_rms_exact_angular'].max()) / a['allocate_angular_rms_rad']:.4f}; "
+                     f"max |exact - first order| / |first order| {a['allocate_check_exact_vs_linear_max_relative']:.3g}, "
+                     f"so a ratio above 1 there is the sampling error of an RMS over {a['allocate_check_exact_heads']} "
+                     f"heads (standard error up to {100 / math.sqrt(2 * a['allocate_check_exact_heads']):.0f} % per pose), not "
+                     f"nonlinearity. Heads within the spec at every checked pose: "
+                     f"{100 * a['allocate_check_exact_heads_within_everywhere']:.0f} %; the spec is on the RMS, so a "
+                     "single head exceeds it at some pose with a fair probability.")
+        parts.append(html.paragraph(text, "meta"))
+    return "".join(parts)
+
+
+def _section_figures(ds) -> dict:
+    from .plots.beyond import allocation_figure
+
+    fig = allocation_figure(ds["allocated"].values, ds["allocated_unit"].values, ds["allocate_preset_tolerance"].values,
+                            ds["allocate_tolerance"].values, uniform=ds["allocate_uniform_tolerance"].values,
+                            bound=ds["allocated_bound"].values)
+    caption = (f"Allocated tolerance (blue) beside the preset's (grey) for every source error and actuator offset, "
+               f"log scale, full widths (sigma = t/6); red ticks: the cheapest uniform scaling of the preset "
+               f"(factor {ds.attrs['allocate_uniform_factor']:.4g}) meeting RMS {ds.attrs['allocate_linear_rms_mm']:g} mm / "
+               f"{ds.attrs['allocate_angular_rms_rad']:g} rad; ^: at the factor bound")
+    return {"allocate_tolerances": (fig, caption)}
+
+
+def _section_tables(ds) -> dict:
+    import pandas as pd
+
+    frame = pd.DataFrame({
+        "unit": ds["allocated_unit"].values.astype(str),
+        "preset": ds["allocate_preset_tolerance"].values,
+        "uniform scaling": ds["allocate_uniform_tolerance"].values,
+        "allocated": ds["allocate_tolerance"].values,
+        "allocated / preset": ds["allocate_tolerance"].values / ds["allocate_preset_tolerance"].values,
+        "bound": ds["allocated_bound"].values.astype(str),
+    }, index=pd.Index(ds["allocated"].values.astype(str), name="label"))
+    out = {"allocate_tolerances": (frame, "Allocated tolerances beside the preset's and the cheapest uniform "
+                                          "scaling (full widths, mm or rad)")}
+    if "allocate_binding_pose" in ds:
+        pose = ds["allocate_binding_pose"].values
+        out["allocate_binding"] = (pd.DataFrame({
+            "pose": pose, "z mm": ds["z"].values[pose], "psi deg": np.degrees(ds["psi"].values[pose]),
+            "theta deg": np.degrees(ds["theta"].values[pose]),
+            "quantity": ds["allocate_binding_quantity"].values.astype(str),
+            "RMS": ds["allocate_binding_rms"].values, "multiplier": ds["allocate_binding_multiplier"].values,
+        }, index=pd.RangeIndex(len(pose), name="constraint")), "Binding constraints of the allocation (RMS = spec)")
+    return out
+
+
+def report_section():
+    """The "allocate" section of ``pkmerror analyze`` (:class:`pkmerror.study.Section`).
+
+    Parameters (``Study.run(sections=[("allocate", {...})])``): ``linear_rms_mm``, ``angular_rms_rad``
+    (required), ``check_samples`` (Monte-Carlo heads of the check, 0 skips it), ``exact_heads``,
+    ``check_poses`` (spread poses of the check beside the binding ones); see
+    :data:`ALLOCATE_SECTION_DEFAULTS`.  Result variables are prefixed ``allocate_`` (dims
+    ``allocated``, ``allocate_binding``, ``allocate_check``).
+    """
+    from .study import Section
+
+    return Section("allocate", "Tolerance allocation (accuracy synthesis)", _section_compute, render=_section_render,
+                   figures=_section_figures, tables=_section_tables, check=_section_params)

@@ -46,6 +46,9 @@ def tolerances_from_dict(data: dict, head, where: str = "tolerances") -> Toleran
     known = (set(source_errors(head, "paper68")) | set(source_errors(head, "minimal61")) | set(offset_labels(head))
              | set(passive_labels(head)))
     parsed = parse_tolerances(table, angle, known_labels=known, where=where)
+    from .mechanism import check_tolerance_limbs
+
+    check_tolerance_limbs(parsed, head.n_limbs)
     # The file refines the head's tolerances: its per-error and per-limb values win, the rest stay.
     merged = base.with_overrides({**dict(base.overrides), **dict(parsed.overrides)})
     merged = replace(parsed, overrides=merged.overrides,

@@ -31,6 +31,17 @@ def _positive_float(name):
     return check
 
 
+def _allocation_spec(ctx, param, value):
+    if value is None:
+        return None
+    from ..synthesis import allocation_spec
+
+    try:
+        return allocation_spec(value, "--allocate")
+    except InputError as exc:
+        raise click.BadParameter(str(exc).split(": ", 1)[1], param_hint="--allocate") from None
+
+
 @main_group.command("analyze")
 @head_options
 @click.option("--out", "out", default="pkmerror-report", show_default=True, metavar="DIR",
@@ -49,15 +60,20 @@ def _positive_float(name):
               metavar="MM", help="Weight L (mm) of the couple rows in model 4's generalized inverse.")
 @click.option("--section", "sections", multiple=True, metavar="NAME",
               help="Optional report section (e.g. allocate, sobol) when its module is installed.")
-@click.option("--allocate", is_flag=True, help="Add the tolerance-allocation section (same as --section allocate).")
-@click.option("--sobol", is_flag=True, help="Add the Sobol global-sensitivity section (same as --section sobol).")
+@click.option("--allocate", "allocate", default=None, metavar="LINEAR_MM,ANGULAR_RAD", callback=_allocation_spec,
+              help="Add the tolerance-allocation section for this RMS spec at every pose, e.g. --allocate 0.01,1e-4 "
+                   "(mm, rad).")
+@click.option("--sobol", is_flag=True, help="Add the Sobol global-sensitivity section (same as --section sobol): "
+                                            "every output, per error, limb and kind, on 20 spread poses.")
+@click.option("--sobol-samples", type=int, default=None, metavar="N", callback=_int_at_least("--sobol-samples", 64),
+              help="N of Saltelli's scheme of the Sobol section, a power of two (default 1024: about 2 s).")
 @click.option("--workers", type=int, default=None, callback=_int_at_least("--workers"),
               help="Run the Monte Carlo on a local Dask cluster of N worker processes (same numbers).")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
               help="Run the Monte Carlo on the Dask cluster at ADDRESS, e.g. tcp://host:8786 (same numbers).")
 @click.option("--no-progress", is_flag=True, help="No progress bars.")
 def analyze_command(head, out, samples, seed, mc_poses, method, error_set, couple_scale, sections, allocate, sobol,
-                    workers, scheduler, no_progress):
+                    sobol_samples, workers, scheduler, no_progress):
     """The paper's whole analysis of a head: workspace, error models 1-4, sensitivity and
     identifiability, error propagation (exact RMS on every pose, Monte Carlo on a spread subset),
     tables and figures, written to DIR with a self-contained report.html."""
@@ -71,12 +87,22 @@ def analyze_command(head, out, samples, seed, mc_poses, method, error_set, coupl
             raise InputError("--workers/--scheduler: parallel execution is not available yet (no pkmerror.parallel); "
                              "run without them")
         executor = {"workers": workers, "scheduler": scheduler}
-    wanted = list(sections) + (["allocate"] if allocate else []) + (["sobol"] if sobol else [])
+    # (name, params) items: the hook's way to give a section its parameters (Study.run(sections=...)).
+    wanted = {name: {} for name in sections}
+    if allocate is not None:
+        wanted["allocate"] = {"linear_rms_mm": allocate[0], "angular_rms_rad": allocate[1]}
+    if sobol:
+        wanted.setdefault("sobol", {})
+    if sobol_samples is not None:
+        if "sobol" not in wanted:
+            raise InputError("--sobol-samples: needs --sobol")
+        wanted["sobol"] = {"samples": sobol_samples}
+    wanted = tuple(wanted.items())
     folder = out_dir(out)
     study = Study(head, error_set=error_set, couple_scale=couple_scale)
     if executor is None:
         result = study.run(samples=samples, seed=seed, method=method, mc_poses=mc_poses, progress=not no_progress,
-                           out=folder, sections=tuple(dict.fromkeys(wanted)))
+                           out=folder, sections=wanted)
     else:
         from ..parallel import using_executor
 
@@ -84,7 +110,7 @@ def analyze_command(head, out, samples, seed, mc_poses, method, error_set, coupl
         with using_executor(executor) as ex:
             click.echo(f"executor: {ex.describe()}", err=True)
             result = study.run(samples=samples, seed=seed, method=method, mc_poses=mc_poses,
-                               progress=not no_progress, out=folder, sections=tuple(dict.fromkeys(wanted)),
+                               progress=not no_progress, out=folder, sections=wanted,
                                executor=ex)
     click.echo(summary_text(result, study.timings))
     click.echo(f"report: {folder / 'report.html'}")

@@ -125,7 +125,7 @@ def propagate_command(out, method, samples, seed, model, couple_scale, error_set
     tables = directory / "tables"
     tables.mkdir(exist_ok=True)
     tolerance_table(head, error_set).to_csv(tables / "tolerances.csv", index=False)
-    methods = list(ds["method"].values) if "method" in ds.dims else [ds.attrs["method"]]
+    methods = list(ds["estimator"].values) if "estimator" in ds.dims else [ds.attrs["method"]]
     # analytic: the exact RMS (spec) and the exact mean norm (the limit of the paper's Monte Carlo)
     variants = [(m, "index") for m in methods] + ([("analytic", "mean")] if "analytic" in methods else [])
     for m, statistic in variants:

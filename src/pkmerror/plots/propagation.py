@@ -54,12 +54,12 @@ def display_scale(units: str, angle_unit: str = "urad"):
 
 
 def _select(ds, method):
-    if "method" in ds.dims:
-        methods = list(ds["method"].values)
+    if "estimator" in ds.dims:
+        methods = list(ds["estimator"].values)
         method = methods[0] if method is None else method
         if method not in methods:
             raise InputError(f"method: must be one of {', '.join(methods)}, got {method!r}")
-        return ds.sel({"method": method}), method
+        return ds.sel(estimator=method), method
     return ds, ds.attrs.get("method", "")
 
 
