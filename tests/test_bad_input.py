@@ -24,7 +24,6 @@ import xarray as xr
 
 import pkmerror as pe
 from pkmerror.cli import run
-from pkmerror.errors_base import InputError
 from pkmerror.model import ErrorModel
 
 BASE = tomllib.loads((resources.files("pkmerror") / "presets" / "2pru-1prs.toml").read_text())

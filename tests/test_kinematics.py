@@ -1,8 +1,6 @@
 """Inverse and forward kinematics against independent conditions (closure, symmetry, reference)."""
 
 import json
-import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,7 +10,7 @@ from hypothesis import strategies as st
 import pkmerror as pe
 from pkmerror.kinematics import NO_SOLUTION, PASSIVE_LIMIT, STROKE
 
-REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "spec" / "reference-values.json"
+from _reference import REFERENCE
 
 
 def _random_poses(rng, n, spread=0.45):

@@ -1,7 +1,6 @@
 """Wrenches and the four error models: reciprocity, dependencies, reference values, batch shapes."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,7 +9,7 @@ import pkmerror as pe
 from pkmerror.model import ErrorModel
 from pkmerror.wrenches import actuation_wrenches, constraint_wrenches, wrench_labels
 
-REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "spec" / "reference-values.json"
+from _reference import REFERENCE
 
 
 def _kin(mech, rng, n=30, spread=0.4):

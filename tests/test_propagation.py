@@ -7,7 +7,6 @@ distribution, the mirror symmetry of the head, and a naive Monte Carlo written o
 
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,9 +18,7 @@ from pkmerror import propagation as pr
 from pkmerror.errors_base import InputError, PresetError
 from pkmerror.tolerances import Tolerances, parse_tolerances, tolerance_table
 
-REFERENCE = Path("/work/shared/spec/reference-values.json")
-if not REFERENCE.exists():   # the spec travels with the repository in other checkouts
-    REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "spec" / "reference-values.json"
+from _reference import REFERENCE
 
 
 @pytest.fixture(scope="module")

@@ -20,7 +20,7 @@ from pkmerror.cli.app import run as cli_run
 from pkmerror.report.figures import FIGURES
 from pkmerror.study import STAGES, figures, head_from_result, redraw, summary_text
 
-REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "spec" / "reference-values.json"
+from _reference import REFERENCE
 #: a coarse workspace (3 slices, 16 rays, 10 deg grid) so the whole study runs in seconds
 SMALL = dict(slices=3, rays=16, grid_step_deg=10.0)
 SAMPLES = 4000

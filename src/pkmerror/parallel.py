@@ -39,7 +39,6 @@ import hashlib
 import json
 import logging
 import math
-import types
 from collections import OrderedDict
 from dataclasses import dataclass
 

@@ -198,7 +198,7 @@ def head_geometry(head, z, psi, theta, *, frames_limb: int | None = None, ellips
     if kin.status & 1:
         notes.append("no real IK solution: links drawn at the closest reach, not to scale")
     length = 0.4 * head.rb if frame_length is None else float(frame_length)
-    A, M, B, link = kin.A, kin.M, kin.B, kin.link
+    A, M, B = kin.A, kin.M, kin.B
     p, R = kin.position, kin.rotation
     lo, hi = head.stroke
     rails = np.stack([np.stack([A[k] + lo * limb.rail, A[k] + hi * limb.rail]) for k, limb in enumerate(head.limbs)])
