@@ -59,13 +59,14 @@ def render_report(ds, pngs: dict, captions: dict, tables: dict, timings: dict | 
     mc_poses = settings.get("mc_poses_used", 0)
     p = html.paragraph
     sections = [
+        # The drawing with the slot frames opens the report (issue 8): engineers look before they read.
+        ("head", "The head", _figures_html(pngs, captions, ["drawing"]) + _tables_html(tables, ["parameters"])),
         ("summary", "Summary",
          p(f"Head {head}: {description}") +
          p(f"{ds.sizes['pose']} workspace poses; models {', '.join(str(int(m)) for m in ds['model'].values)}; "
            f"error set {settings['error_set']} ({ds.sizes['error']} source errors); coupled indices from model "
            f"{settings['propagation_model']} with couple weight L = {settings['couple_scale']:g} mm.") +
          _tables_html(tables, ["summary"])),
-        ("head", "The head", _tables_html(tables, ["parameters"]) + _figures_html(pngs, captions, ["drawing"])),
         ("workspace", "Reachable workspace",
          p(f"Volume {ds.attrs['workspace_volume']:.2f} mm·rad² over {ds.sizes.get('slice', 0)} z slices and "
            f"{ds.sizes.get('ray', 0)} rays (sliced partition, model.md §8); "

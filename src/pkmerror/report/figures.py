@@ -147,8 +147,10 @@ def drawing_figure(ds):
     from ..study import head_from_result
 
     head = head_from_result(ds)
-    fig = draw_head(head, float(ds.attrs["z_home"]), 0.0, 0.0)
-    return fig, f"The head {ds.attrs.get('head', '')} at its home pose (z = {float(ds.attrs['z_home']):.2f} mm, psi = theta = 0)"
+    fig = draw_head(head, float(ds.attrs["z_home"]), 0.0, 0.0, frames_limb=1)
+    return fig, (f"The head {ds.attrs.get('head', '')} at its home pose (z = {float(ds.attrs['z_home']):.2f} mm, "
+                 "psi = theta = 0), joints by type, the frames O-xyz and o'-uvw and the slot frames of limb 1 "
+                 "(the paper's Fig. 2)")
 
 
 #: figure name -> function of the Dataset returning (Figure, caption) or None; the names are the PNG stems
