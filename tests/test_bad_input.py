@@ -242,3 +242,26 @@ def test_singular_pose_is_flagged_and_propagation_refuses_bad_batches(head):
         assert ds["valid"].values.tolist() == [True, True, False] and ds["reason"].values[2] == why
         assert np.isnan(ds["etac_l"].values[2]).all()
         np.testing.assert_array_equal(ds["etac_l"].values[:2], good["etac_l"].values)
+
+
+def test_pose_files_use_one_unit_rule(tmp_path):
+    # psi, theta in degrees in every command; psi_rad, theta_rad in radians; never both
+    from pkmerror.errors_base import InputError
+    from pkmerror.posefile import read_poses_csv
+
+    (tmp_path / "deg.csv").write_text("z,psi,theta\n520,10,-5\n")
+    (tmp_path / "rad.csv").write_text("z,psi_rad,theta_rad\n520,0.17453292519943295,-0.08726646259971647\n")
+    (tmp_path / "both.csv").write_text("z,psi,theta_rad\n520,10,0.1\n")
+    deg, _ = read_poses_csv(tmp_path / "deg.csv", "--poses")
+    rad, _ = read_poses_csv(tmp_path / "rad.csv", "--poses")
+    np.testing.assert_allclose(deg, rad, atol=1e-15)
+    with pytest.raises(InputError, match="both deg and rad"):
+        read_poses_csv(tmp_path / "both.csv", "--poses")
+
+
+def test_uncreatable_output_directory_is_one_line(capsys):
+    from pkmerror.cli import run
+
+    assert run(["workspace", "--out", "/dev/null/x"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--out" in err[0]

@@ -170,7 +170,7 @@ def test_cli_calibrate(head, design, true_errors, tmp_path, capsys):
     from pkmerror.cli import run
 
     measured = simulate_measurements(head, true_errors, design, noise_mm=0.002, noise_rad=5e-6, seed=3)
-    frame = pd.DataFrame(np.hstack([design, measured]), columns=["z", "psi", "theta", "dx", "dy", "dz", "da", "db", "dg"])
+    frame = pd.DataFrame(np.hstack([design, measured]), columns=["z", "psi_rad", "theta_rad", "dx", "dy", "dz", "da", "db", "dg"])
     csv = tmp_path / "m.csv"
     frame.to_csv(csv, index=False)
     out = tmp_path / "out"

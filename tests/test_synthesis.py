@@ -154,7 +154,7 @@ def test_cli_allocate_writes_a_tolerance_file_that_loads(head, workspace, tmp_pa
 
     poses = workspace[::25]
     csv = tmp_path / "poses.csv"
-    pd.DataFrame(poses, columns=["z", "psi", "theta"]).to_csv(csv, index=False)
+    pd.DataFrame(poses, columns=["z", "psi_rad", "theta_rad"]).to_csv(csv, index=False)
     out = tmp_path / "out"
     code = run(["allocate", "--linear-rms", "0.01", "--angular-rms", "1e-4", "--poses", str(csv), "--out", str(out),
                 "--samples", "2000", "--exact-heads", "5"])

@@ -824,7 +824,9 @@ def propagation_indices(head, poses, method: str = "analytic", model: int | None
         chunk = poses[start:start + _MODEL_CHUNK]
         kin = inverse_kinematics(head, chunk[:, 0], chunk[:, 1], chunk[:, 2])
         c = error_model.evaluate(kin)
-        reason = np.where(c.valid, "", np.where((kin.status & 1) != 0, "unreachable", "singular"))
+        # valid: the numbers exist; a valid pose may still be outside the limits (kin.reason says why).
+        reason = np.where(c.valid, kin.reason, np.where((kin.status & 1) != 0, "unreachable", "singular"))
+        chunk_valid = np.array(c.valid)
         if not np.all(c.valid):
             # Unreachable or singular poses are flagged (valid / reason) and left out of the numbers.
             ok = c.valid
@@ -834,7 +836,7 @@ def propagation_indices(head, poses, method: str = "analytic", model: int | None
             parts.append(propagation_maps(error_model, kin, c.E, c.Eq, tolerances))
         conditions.append(c.condition)
         feasible.append(kin.feasible)
-        valid.append(reason == "")
+        valid.append(chunk_valid)
         reasons.append(reason)
     valid = np.concatenate(valid)
     if not parts:
@@ -851,7 +853,8 @@ def propagation_indices(head, poses, method: str = "analytic", model: int | None
         if "feasible" in ds.coords or "feasible" in ds:
             ds["feasible"] = ds["feasible"].fillna(False).astype(bool)
     ds["valid"] = ("pose", valid, {"long_name": "pose reachable and J non-singular; NaN indices where False"})
-    ds["reason"] = ("pose", np.concatenate(reasons).astype(str), {"long_name": "why a pose is not valid"})
+    ds["reason"] = ("pose", np.concatenate(reasons).astype(str),
+                    {"long_name": "why a pose is not valid or not feasible ('' for a feasible pose)"})
     return ds
 
 
@@ -868,6 +871,20 @@ def _select(ds, method):
     if method is not None and method != ds.attrs.get("method"):
         raise InputError(f"method: the Dataset holds {ds.attrs.get('method')}, got {method!r}")
     return ds, ds.attrs.get("method")
+
+
+def _table_poses(ds):
+    """The poses Tables 8 and 9 average over: valid (numbers exist) and feasible (inside the limits).
+
+    Returns the reduced Dataset and how many poses were left out; none left raises InputError.
+    """
+    keep = np.ones(ds.sizes["pose"], dtype=bool)
+    for name in ("valid", "feasible"):
+        if name in ds.variables:
+            keep &= np.asarray(ds[name].values, dtype=bool)
+    if not keep.any():
+        raise InputError("tables: no valid, feasible pose to average over")
+    return ds.isel(pose=np.flatnonzero(keep)), int((~keep).sum())
 
 
 def _deviations(ds, statistic):
@@ -900,6 +917,7 @@ def limb_deviation_table(ds, method: str | None = None, statistic: str = "index"
     import pandas as pd
 
     ds, method = _select(ds, method)
+    ds, excluded = _table_poses(ds)
     rho = _deviations(ds, statistic)
     limbs = [int(v) for v in ds["limb"].values]
     table = pd.DataFrame({
@@ -909,7 +927,8 @@ def limb_deviation_table(ds, method: str | None = None, statistic: str = "index"
         "rho_a max %": 100 * rho["rho_a"].max(axis=0),
         "paper rho_l mean %": [PAPER_TABLE8["rho_l_mean"].get(i, np.nan) for i in limbs],
     }, index=pd.Index(limbs, name="limb"))
-    table.attrs.update(note=PAPER_NOTE, method=method, statistic=statistic, poses=int(ds.sizes["pose"]))
+    table.attrs.update(note=PAPER_NOTE, method=method, statistic=statistic, poses=int(ds.sizes["pose"]),
+                       excluded_poses=excluded)
     return table
 
 
@@ -926,6 +945,7 @@ def terminal_deviation_table(ds, method: str | None = None, statistic: str = "in
     import pandas as pd
 
     ds, method = _select(ds, method)
+    ds, excluded = _table_poses(ds)
     rho = _deviations(ds, statistic)
     rows = [("rho_l (Eq. 20)", "rho_l_terminal", PAPER_TABLE9["rho_l_mean"]),
             ("rho_a (Eq. 20)", "rho_a_terminal", np.nan),
@@ -936,5 +956,6 @@ def terminal_deviation_table(ds, method: str | None = None, statistic: str = "in
         "max %": [100 * float(np.max(rho[v])) for _, v, _ in rows],
         "paper mean %": [p for _, _, p in rows],
     }, index=pd.Index([r[0] for r in rows], name="quantity"))
-    table.attrs.update(note=PAPER_NOTE, method=method, statistic=statistic, poses=int(ds.sizes["pose"]))
+    table.attrs.update(note=PAPER_NOTE, method=method, statistic=statistic, poses=int(ds.sizes["pose"]),
+                       excluded_poses=excluded)
     return table

@@ -82,7 +82,10 @@ def out_dir(path) -> Path:
     out = Path(path)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a directory")
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"--out {out}: cannot create the directory ({exc.strerror or exc})") from None
     return out
 
 
@@ -110,6 +113,11 @@ def run(argv=None) -> int:
         return 2
     except BrokenPipeError:
         return 0
+    except OSError as exc:
+        # A file the user named cannot be read or written: one line, not a traceback.
+        where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+        click.echo(f"pkmerror: error:{where} {exc.strerror or exc}", err=True)
+        return 2
     return 0
 
 

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import asdict
-from pathlib import Path
 
 import click
 
 from ..errors_base import InputError
+from ..posefile import read_poses_csv
 from .app import finite_float, head_options, main_group, out_dir
 
 MEASUREMENT_COLUMNS = ("z", "psi", "theta", "dx", "dy", "dz", "da", "db", "dg")
@@ -23,32 +23,6 @@ def _part_groups(head):
     return groups
 
 
-def _read_csv(path, option, columns):
-    import numpy as np
-    import pandas as pd
-
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{option}: no such file {str(path)!r}")
-    try:
-        frame = pd.read_csv(path)
-    except Exception as exc:   # pandas raises many types for a malformed file
-        raise InputError(f"{option}: {path} is not a readable CSV ({type(exc).__name__})") from None
-    frame.columns = [str(c).strip() for c in frame.columns]
-    missing = [c for c in columns if c not in frame.columns]
-    if missing:
-        raise InputError(f"{option}: {path} lacks column(s) {', '.join(missing)} (need {', '.join(columns)})")
-    if len(frame) == 0:
-        raise InputError(f"{option}: {path} has no rows")
-    values = frame[list(columns)].apply(pd.to_numeric, errors="coerce").to_numpy(dtype=float)
-    bad = ~np.isfinite(values)
-    if bad.any():
-        row, col = np.argwhere(bad)[0]
-        raise InputError(f"{option}: {path} row {row + 1} column {columns[col]} is not a finite number "
-                         f"({int(bad.any(axis=1).sum())} bad row(s))")
-    return values
-
-
 @main_group.command("allocate")
 @click.option("--linear-rms", "linear_rms", type=float, required=True, callback=finite_float("--linear-rms"),
               metavar="MM", help="Spec: RMS linear error of o' at every pose, mm.")
@@ -56,7 +30,8 @@ def _read_csv(path, option, columns):
               metavar="RAD", help="Spec: RMS angular error of the platform at every pose, rad.")
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="Output directory.")
 @click.option("--poses", "poses_file", type=click.Path(dir_okay=False), default=None,
-              help="Task poses CSV with columns z (mm), psi, theta (rad); default the reachable workspace.")
+              help="Task poses CSV with columns z (mm), psi, theta (deg) -- or psi_rad, theta_rad; default the reachable "
+                   "workspace.")
 @click.option("--group-by", type=click.Choice(["none", "part"]), default="none", show_default=True,
               help="part: one tolerance per slot frame and unit (position / orientation of each part).")
 @click.option("--max-factor", type=float, default=100.0, show_default=True, callback=finite_float("--max-factor"),
@@ -86,7 +61,7 @@ def allocate_command(linear_rms, angular_rms, out, poses_file, group_by, max_fac
     if max_factor < 1:
         raise InputError(f"--max-factor: must be >= 1, got {max_factor}")
     directory = out_dir(out)
-    poses = _read_csv(poses_file, "--poses", ("z", "psi", "theta")) if poses_file else None
+    poses = read_poses_csv(poses_file, "--poses")[0] if poses_file else None
     groups = _part_groups(head) if group_by == "part" else None
     alloc = allocate_tolerances(head, linear_rms, angular_rms, poses=poses, groups=groups,
                                 factor_bounds=(1.0 / max_factor, max_factor), progress=progress)
@@ -154,7 +129,7 @@ def _tolerance_file(head, alloc) -> str:
 def calibrate_command(measurements, out, noise_mm, noise_rad, holdout, method, snr_floor, head):
     """Identify the source errors from measured platform error twists (model 4).
 
-    MEASUREMENTS.csv has columns z (mm), psi, theta (rad -- not degrees), and the measured
+    MEASUREMENTS.csv has columns z (mm), psi, theta (deg; or psi_rad, theta_rad in rad), and the measured
     platform error twist dx, dy, dz (mm), da, db, dg (rad) of o'.  Writes identified_errors.csv,
     calibration.toml (the identified errors; [calibration] schema), calibrated_head.toml (the
     preset the errors belong to), residuals.csv, identifiability.txt, calibration.nc and
@@ -170,8 +145,7 @@ def calibrate_command(measurements, out, noise_mm, noise_rad, holdout, method, s
         raise InputError("--noise-mm / --noise-rad: must be > 0")
     if snr_floor < 0:
         raise InputError(f"--snr-floor: must be >= 0, got {snr_floor}")
-    values = _read_csv(measurements, "MEASUREMENTS", MEASUREMENT_COLUMNS)
-    poses, measured = values[:, :3], values[:, 3:]
+    poses, measured = read_poses_csv(measurements, "MEASUREMENTS", extra=MEASUREMENT_COLUMNS[3:])
     n = len(poses)
     held = np.zeros(n, dtype=bool)
     if holdout > 0 and n >= 2:

@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import click
 
-from ..errors_base import InputError
 from .app import finite_float, head_options, main_group, out_dir
 
 
@@ -31,28 +29,10 @@ def _markdown(table, title: str, digits: int = 2) -> str:
 
 
 def _read_poses(path):
-    """Poses from a CSV with columns z (mm), psi, theta (deg); returns (N, 3) in mm, rad."""
-    import numpy as np
-    import pandas as pd
+    """Poses from a CSV (pkmerror.posefile rule: psi, theta in deg, or psi_rad, theta_rad); (N, 3) mm, rad."""
+    from ..posefile import read_poses_csv
 
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"--poses: no such file {str(path)!r}")
-    try:
-        frame = pd.read_csv(path)
-    except Exception as exc:   # pandas raises many types for a malformed file
-        raise InputError(f"--poses: {path} is not a readable CSV ({type(exc).__name__})") from None
-    missing = [c for c in ("z", "psi", "theta") if c not in frame.columns]
-    if missing:
-        raise InputError(f"--poses: {path} lacks column(s) {', '.join(missing)} (need z [mm], psi, theta [deg])")
-    try:
-        poses = frame[["z", "psi", "theta"]].to_numpy(dtype=float)
-    except ValueError:
-        raise InputError(f"--poses: {path} has non-numeric z, psi or theta values") from None
-    if len(poses) == 0 or not np.all(np.isfinite(poses)):
-        raise InputError(f"--poses: {path} must hold at least one pose, all values finite")
-    poses[:, 1:] = np.radians(poses[:, 1:])
-    return poses
+    return read_poses_csv(path, "--poses")[0]
 
 
 def _summary(ds, method, statistic="index"):
@@ -105,6 +85,10 @@ def propagate_command(out, method, samples, seed, model, couple_scale, error_set
     from ..propagation import propagation_indices
     from ..tolerances import tolerance_table
 
+    from ..model import ErrorModel
+
+    ErrorModel(head, model, error_set, couple_scale)   # validates --model, --error-set, --couple-scale first
+    model = head.default_model if model is None else model
     directory = out_dir(out)
     if poses_file:
         poses = _read_poses(poses_file)
@@ -114,12 +98,18 @@ def propagate_command(out, method, samples, seed, model, couple_scale, error_set
 
         poses = reachable_workspace(head).poses
         source = f"reachable workspace, {len(poses)} grid poses"
-    click.echo(f"{head.name}: {source}; method {method}, model {model or head.default_model}, "
+    click.echo(f"{head.name}: {source}; method {method}, model {model}, "
                f"error set {error_set}, L = {couple_scale:g} mm" +
                (f", {samples} samples, seed {seed}" if method != "analytic" else ""), err=True)
     ds = propagation_indices(head, poses, method=method, model=model, samples=samples, seed=seed,
                              error_set=error_set, couple_scale=couple_scale, chunk_poses=chunk_poses,
                              progress=progress, truncate=truncate, workers=threads)
+    import numpy as np
+
+    left_out = int((~(ds["valid"].values & ds["feasible"].values.astype(bool))).sum())
+    if left_out:
+        click.echo(f"warning: {left_out} pose(s) unreachable, singular or outside the limits: flagged in "
+                   "propagation.nc (valid, feasible, reason) and left out of Tables 8-9", err=True)
     path = directory / "propagation.nc"
     ds.to_netcdf(path)
     tables = directory / "tables"
