@@ -42,7 +42,7 @@ def errors_command(error_set, as_csv, head):
         for e in table:
             click.echo(f'{e.number},{e.label},{e.display},{e.unit},{e.kind},{e.limb},{e.slot},{e.slot_name},"{e.meaning}"')
         return
-    click.echo(f"{len(table)} source errors of {head.name} ({error_set}); units mm (dx dy dz) and rad (da db dg)")
+    click.echo(f"{len(table)} source errors of {head.name} (rule set {error_set}); units mm (dx dy dz) and rad (da db dg)")
     for e in table:
         click.echo(f"{e.number:3d}  {e.label:8s} {e.display:8s} {e.unit:3s}  limb {e.limb} slot {e.slot} "
                    f"({e.slot_name}): {e.meaning}")
