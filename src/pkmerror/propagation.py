@@ -551,8 +551,12 @@ def monte_carlo_indices(maps: PropagationMaps, samples: int = 100_000, seed: int
     else:
         from concurrent.futures import ThreadPoolExecutor
 
+        from threadpoolctl import threadpool_limits
+
         source.block(0)   # fill the cache's first block before the threads start
-        with ThreadPoolExecutor(max_workers=workers) as pool:
+        # One BLAS thread per worker thread: our threads already fill the cores, and BLAS threads
+        # on top of them oversubscribe (measured: 4.6 instead of 16 M pose.samples/s on 2 cores).
+        with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(max_workers=workers) as pool:
             for bounds, result in zip(ranges, pool.map(lambda b: _chunk_moments(maps, source, *b), ranges)):
                 store(bounds, result)
     bar.close()
