@@ -133,7 +133,7 @@ class Kinematics:
         return tuple(joint_values(c, f)[..., 1:] for c, f in zip(limb_chains(self.mech), self.frames))
 
 
-def _parasitic(mech, z, psi, theta, iterations=30, tol=1e-12):
+def _parasitic(mech, z, psi, theta, iterations=30, tol=1e-12, guess=None):
     """Solve ``(p + R b_i - A_i) . n_i = 0`` for (x, y[, phi]); returns x, y, phi, converged."""
     shape = np.broadcast_shapes(np.shape(z), np.shape(psi), np.shape(theta))
     z, psi, theta = (np.broadcast_to(np.asarray(v, dtype=float), shape) for v in (z, psi, theta))
@@ -142,6 +142,8 @@ def _parasitic(mech, z, psi, theta, iterations=30, tol=1e-12):
     b = np.stack([limb.platform_point for limb in mech.limbs])
     with_phi = mech.orientation == "zyx"
     unknowns = np.zeros(shape + (3 if with_phi else 2,))
+    if guess is not None and guess.shape == unknowns.shape:
+        unknowns = np.array(guess, dtype=float)   # warm start (forward kinematics' Newton steps)
     if not with_phi:
         iterations = 1   # linear in (x, y) for a fixed orientation: one Gauss-Newton step is exact
     for _ in range(iterations):
@@ -167,9 +169,9 @@ def _parasitic(mech, z, psi, theta, iterations=30, tol=1e-12):
     return z, psi, theta, phi, R, p, converged
 
 
-def _geometry(mech, z, psi, theta):
+def _geometry(mech, z, psi, theta, guess=None):
     """Pose, joint points, actuator values and discriminants, without frames."""
-    z, psi, theta, phi, R, p, converged = _parasitic(mech, z, psi, theta)
+    z, psi, theta, phi, R, p, converged = _parasitic(mech, z, psi, theta, guess=guess)
     A = np.stack([limb.base_point for limb in mech.limbs])
     s = np.stack([limb.rail for limb in mech.limbs])
     b = np.stack([limb.platform_point for limb in mech.limbs])
@@ -182,7 +184,9 @@ def _geometry(mech, z, psi, theta):
     M = A + q[..., None] * s
     link = (B - M) / mech.a
     return dict(z=z, psi=psi, theta=theta, phi=phi, position=p, rotation=R, q=q,
-                A=np.broadcast_to(A, B.shape), M=M, B=B, link=link, discriminant=disc, converged=converged)
+                A=np.broadcast_to(A, B.shape), M=M, B=B, link=link, discriminant=disc, converged=converged,
+                parasitic=np.concatenate([p[..., :2], phi[..., None]], axis=-1) if mech.orientation == "zyx"
+                else p[..., :2])
 
 
 def home_height(mech) -> float:
@@ -354,8 +358,8 @@ def actuator_jacobian(mech, g):
     return (actuation_rows @ t_free) / np.einsum("...kj,kj->...k", link, s)[..., None]
 
 
-def _actuators(mech, pose):
-    g = _geometry(mech, pose[..., 0], pose[..., 1], pose[..., 2])
+def _actuators(mech, pose, guess=None):
+    g = _geometry(mech, pose[..., 0], pose[..., 1], pose[..., 2], guess=guess)
     return g["q"], g["discriminant"], g
 
 
@@ -385,10 +389,12 @@ def forward_kinematics(mech, q, *, initial=None, tol=1e-11, max_iterations=50) -
     else:
         pose = np.array(np.broadcast_to(initial, q.shape), dtype=float)
     active = np.ones(q.shape[:-1], dtype=bool)
+    guess = None
     singular = np.zeros(q.shape[:-1], dtype=bool)
     iterations = 0
     for iterations in range(1, max_iterations + 1):
-        f0, disc, g = _actuators(mech, pose)
+        f0, disc, g = _actuators(mech, pose, guess)
+        guess = g["parasitic"]
         residual = f0 - q
         done = np.max(np.abs(residual), axis=-1) < tol
         active = ~done & ~singular
@@ -405,7 +411,7 @@ def forward_kinematics(mech, q, *, initial=None, tol=1e-11, max_iterations=50) -
         norm = np.abs(step[..., 1:]).max(axis=-1, keepdims=True)
         step = np.where(norm > 0.2, step * 0.2 / np.maximum(norm, 1e-300), step)
         pose = pose - step
-    f0, disc, g = _actuators(mech, pose)
+    f0, disc, g = _actuators(mech, pose, guess)
     res = np.max(np.abs(f0 - q), axis=-1)
     converged = (res < max(tol * 10, 1e-9)) & np.all(disc > 0, axis=-1)
     reason = np.where(converged, "", np.where(singular, "singular Jacobian", np.where(
