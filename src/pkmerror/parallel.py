@@ -520,18 +520,6 @@ def distributed_monte_carlo(maps, samples: int = 100_000, seed: int = 0, truncat
 # ----------------------------------------------------------------------------------------------
 # The propagation Dataset, distributed, with unreachable / singular poses flagged
 # ----------------------------------------------------------------------------------------------
-def _check_poses(poses):
-    poses = np.asarray(poses, dtype=float)
-    if poses.ndim == 1:
-        poses = poses[None, :]
-    if poses.ndim != 2 or poses.shape[1] != 3 or len(poses) == 0:
-        raise InputError(f"poses: must have shape (N, 3) of (z mm, psi rad, theta rad), got {poses.shape}")
-    if not np.all(np.isfinite(poses)):
-        bad = int(np.flatnonzero(~np.all(np.isfinite(poses), axis=1))[0])
-        raise InputError(f"poses[{bad}]: must be finite (no NaN or inf), got {poses[bad].tolist()}")
-    return poses
-
-
 def pose_health(head, error_model, poses):
     """Which poses have an error model, and why not.
 
@@ -625,7 +613,7 @@ def distributed_propagation(head, poses, samples: int = 100_000, seed: int = 0, 
     """
     from . import __version__
     from .model import ErrorModel
-    from .propagation import DEFAULT_CHUNK_POSES, _attrs, _mean_to_rms, indices_dataset
+    from .propagation import DEFAULT_CHUNK_POSES, _attrs, _check_poses, _mean_to_rms, indices_dataset
 
     poses = _check_poses(poses)
     error_model = ErrorModel(head, model=model, error_set=error_set, couple_scale=couple_scale)

@@ -772,7 +772,8 @@ def _check_poses(poses):
     if poses.ndim != 2 or poses.shape[1] != 3 or len(poses) == 0:
         raise InputError(f"poses: must have shape (N, 3) of (z mm, psi rad, theta rad), got {poses.shape}")
     if not np.all(np.isfinite(poses)):
-        raise InputError("poses: must be finite (no NaN or inf)")
+        bad = int(np.flatnonzero(~np.all(np.isfinite(poses), axis=1))[0])
+        raise InputError(f"poses[{bad}]: must be finite (no NaN or inf), got {poses[bad].tolist()}")
     return poses
 
 

@@ -104,7 +104,6 @@ def propagate_command(out, method, samples, seed, model, couple_scale, error_set
     ds = propagation_indices(head, poses, method=method, model=model, samples=samples, seed=seed,
                              error_set=error_set, couple_scale=couple_scale, chunk_poses=chunk_poses,
                              progress=progress, truncate=truncate, workers=threads)
-    import numpy as np
 
     left_out = int((~(ds["valid"].values & ds["feasible"].values.astype(bool))).sum())
     if left_out:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.figure import Figure
 
+from .. import propagation as prop
 from ..errors_base import InputError
 
 __all__ = ["index_figure", "terminal_figure", "propagation_figures", "display_scale"]
@@ -54,13 +55,9 @@ def display_scale(units: str, angle_unit: str = "urad"):
 
 
 def _select(ds, method):
-    if "estimator" in ds.dims:
-        methods = list(ds["estimator"].values)
-        method = methods[0] if method is None else method
-        if method not in methods:
-            raise InputError(f"method: must be one of {', '.join(methods)}, got {method!r}")
-        return ds.sel(estimator=method), method
-    return ds, ds.attrs.get("method", "")
+    """One estimator of a propagation Dataset (the propagation module's own rule)."""
+    ds, method = prop._select(ds, method)
+    return ds, method or ""
 
 
 def _levels(values):
