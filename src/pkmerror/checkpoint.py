@@ -59,15 +59,15 @@ def _fsync_directory(directory: Path):
             os.close(fd)
 
 
-def atomic_write(path, write) -> Path:
-    """Write a file atomically: ``write(binary_file)`` fills a temporary file in the same
-    directory, which is fsynced and renamed over ``path`` (:func:`os.replace`)."""
+@contextlib.contextmanager
+def _replacing(path, suffix):
+    """Yield a temporary path beside ``path``; on success fsync it, rename it over ``path``, fsync the folder."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
+        yield tmp
+        with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
@@ -75,7 +75,14 @@ def atomic_write(path, write) -> Path:
             os.unlink(tmp)
         raise
     _fsync_directory(path.parent)
-    return path
+
+
+def atomic_write(path, write) -> Path:
+    """Write a file atomically: ``write(binary_file)`` fills a temporary file in the same
+    directory, which is fsynced and renamed over ``path`` (:func:`os.replace`)."""
+    with _replacing(path, ".tmp") as tmp, open(tmp, "wb") as f:
+        write(f)
+    return Path(path)
 
 
 def atomic_write_text(path, text: str) -> Path:
@@ -85,20 +92,9 @@ def atomic_write_text(path, text: str) -> Path:
 
 def atomic_to_netcdf(ds, path) -> Path:
     """``ds.to_netcdf(path)``, atomically (temporary ``.nc`` in the same directory, fsync, rename)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".tmp.nc")
-    os.close(fd)
-    try:
+    with _replacing(path, ".tmp.nc") as tmp:
         ds.to_netcdf(tmp)
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-    _fsync_directory(path.parent)
-    return path
+    return Path(path)
 
 
 # ----------------------------------------------------------------------------------------------
